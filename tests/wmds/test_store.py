@@ -1,0 +1,458 @@
+"""TopicStore (wmds.core.store): local writes, merging remote records, reads, persistence seam."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from tests.wmds.strategies import (
+    TOPIC,
+    dot_sets,
+    histories,
+    maximal,
+    small_keys,
+    small_values,
+)
+from wmds.core.codec import value_size
+from wmds.core.dot import Dot
+from wmds.core.errors import LimitError, ValidationError
+from wmds.core.ids import key_in_subtree
+from wmds.core.knowledge import Knowledge
+from wmds.core.record import Record
+from wmds.core.store import TopicStore
+from wmds.core.vclock import VersionVector
+
+MiB = 1024 * 1024
+KEY_POOL = ("/k", "/k/a", "/z")
+
+
+def store(node: str = "me", **kwargs) -> TopicStore:
+    return TopicStore(TOPIC, node, **kwargs)
+
+
+def rec(node, counter, context=None, value=None, key="/k") -> Record:
+    value = {"by": node, "n": counter} if value is None else value
+    return Record(TOPIC, key, value, Dot(node, counter), VersionVector(context or {}))
+
+
+def held(s: TopicStore, key: str = "/k") -> set[Dot]:
+    entry = s.get(key)
+    return set() if entry is None else {v.dot for v in entry.versions}
+
+
+def state(s: TopicStore) -> tuple:
+    """Everything observable about a store's contents."""
+    entries = {}
+    for key in s.keys(include_deleted=True):
+        entry = s.get(key)
+        assert entry is not None
+        entries[key] = tuple(v.dot for v in entry.versions)
+    return entries, list(s.knowledge.entries()), len(s)
+
+
+# -- local writes and reads ----------------------------------------------------------------
+
+
+def test_rejects_an_invalid_topic():
+    with pytest.raises(ValidationError, match="topic"):
+        TopicStore("Bad Topic", "me")
+
+
+def test_put_get():
+    s = store()
+    assert s.get("/k") is None and len(s) == 0 and s.counter == 0
+    r = s.put("/k", {"x": 1})
+    assert r == Record(TOPIC, "/k", {"x": 1}, Dot("me", 1), VersionVector())
+    entry = s.get("/k")
+    assert entry is not None and entry.value == {"x": 1} and entry.versions == (r,)
+    assert not entry.conflict and not entry.deleted
+    assert s.counter == 1 and s.knowledge.contains(r.dot) and s.record(r.dot) is r
+    r2 = s.put("/k", {"x": 2})
+    assert r2.dot == Dot("me", 2) and r2.context == VersionVector({"me": 1})
+    assert r2.supersedes(r)
+    assert s.get("/k").versions == (r2,) and s.record(r.dot) is None and len(s) == 1
+    assert s.knowledge.contains(r.dot)  # superseded, but still known
+
+
+def test_counters_are_per_store_not_per_key():
+    s = store()
+    assert [s.put(k, {}).dot.counter for k in ("/a", "/b", "/a")] == [1, 2, 3]
+
+
+def test_delete():
+    s = store()
+    assert s.delete("/k") is None and s.counter == 0
+    s.put("/k", {"x": 1})
+    s.put("/k/a", {"x": 1})
+    t = s.delete("/k")
+    assert t is not None and t.tombstone and t.context == VersionVector({"me": 1})
+    entry = s.get("/k")
+    assert entry is not None and entry.deleted and entry.value is None
+    assert s.keys() == ["/k/a"]
+    assert s.keys(include_deleted=True) == ["/k", "/k/a"]
+    back = s.put("/k", {"x": 3})  # a put after a delete supersedes the tombstone
+    assert back.supersedes(t) and s.keys() == ["/k", "/k/a"]
+
+
+def test_keys_with_prefix():
+    s = store()
+    for key in ("/a", "/a/b", "/a/b/c", "/ab", "/a-b", "/a.b", "/b", "/a/z"):
+        s.put(key, {})
+    s.delete("/a/z")
+    assert s.keys() == ["/a", "/a-b", "/a.b", "/a/b", "/a/b/c", "/ab", "/b"]
+    assert s.keys("/") == s.keys()
+    assert s.keys("/a") == ["/a", "/a/b", "/a/b/c"]
+    assert s.keys("/a/") == ["/a", "/a/b", "/a/b/c"]
+    assert s.keys("/a", include_deleted=True) == ["/a", "/a/b", "/a/b/c", "/a/z"]
+    assert s.keys("/a/b") == ["/a/b", "/a/b/c"]
+    assert s.keys("/ab") == ["/ab"]
+    assert s.keys("/c") == [] and s.keys("/0") == [] and s.keys("/zzz") == []
+    with pytest.raises(ValidationError):
+        s.keys("no-slash")
+
+
+@given(st.lists(st.tuples(small_keys | st.sampled_from(["/k/a/b", "/k-a", "/k.a"]), st.booleans())))
+def test_keys_match_brute_force(ops):
+    s = store()
+    alive: dict[str, bool] = {}
+    for key, is_put in ops:
+        if is_put:
+            s.put(key, {})
+            alive[key] = True
+        elif s.delete(key) is not None:
+            alive[key] = False
+    for prefix in ("/", "/k", "/k/a", "/ka", "/z", "/q"):
+        expected = sorted(k for k, live in alive.items() if live and key_in_subtree(k, prefix))
+        assert s.keys(prefix) == expected
+        everything = sorted(k for k in alive if key_in_subtree(k, prefix))
+        assert s.keys(prefix, include_deleted=True) == everything
+
+
+@pytest.mark.parametrize("key", ["", "k", "/", "/a/", "/a b", 3])
+def test_put_rejects_invalid_keys(key):
+    s = store()
+    with pytest.raises(ValidationError, match="key"):
+        s.put(key, {})
+    with pytest.raises(ValidationError):
+        s.delete(key)
+    assert s.counter == 0 and len(s) == 0
+
+
+@pytest.mark.parametrize("value", [None, [], {"x": float("nan")}, {1: 2}, {"x": {1, 2}}])
+def test_put_rejects_invalid_values(value):
+    s = store()
+    with pytest.raises(ValidationError):
+        s.put("/k", value)
+    assert s.counter == 0 and len(s) == 0 and s.knowledge.count() == 0
+
+
+def test_value_size_limit():
+    s = store(max_value_bytes=1024, value_size=value_size)
+    s.put("/k", {"b": b"x" * 1000})
+    with pytest.raises(
+        LimitError, match=r"value of /k is .* over the limit of 1024 bytes \(1\.0 KiB\)"
+    ):
+        s.put("/k", {"b": b"x" * 1024})
+    assert s.counter == 1
+
+
+def test_default_value_size_limit_is_4_mib():
+    s = store(value_size=value_size)
+    with pytest.raises(LimitError, match=r"over the limit of 4194304 bytes \(4\.0 MiB\)"):
+        s.put("/big", {"b": b"\0" * (4 * MiB)})
+    assert s.get("/big") is None
+    s.put("/big", {"b": b"\0" * (4 * MiB - 64)})
+
+
+def test_no_size_check_without_value_size():
+    s = store(max_value_bytes=1024)
+    s.put("/k", {"b": b"x" * 4096})
+
+
+# -- remote records ------------------------------------------------------------------------
+
+
+def test_concurrent_records_are_siblings_until_a_local_put():
+    s = store()
+    a1, b1 = rec("a", 1), rec("b", 1)
+    assert s.apply(a1) and s.apply(b1)
+    entry = s.get("/k")
+    assert entry.conflict and {v.dot for v in entry.siblings} == {a1.dot, b1.dot}
+    assert entry.winner == max((a1, b1), key=lambda r: r.rank)
+    resolved = s.put("/k", {"resolved": True})
+    assert resolved.context == VersionVector({"a": 1, "b": 1})
+    assert resolved.supersedes(a1) and resolved.supersedes(b1)
+    assert held(s) == {resolved.dot} and not s.get("/k").conflict
+    assert s.record(a1.dot) is None and s.knowledge.contains(a1.dot)
+
+
+def test_local_put_supersedes_only_what_it_has_seen():
+    s = store()
+    s.apply(rec("a", 1))
+    mine = s.put("/k", {"x": 1})
+    late = rec("b", 1)  # concurrent with mine: b had not seen it
+    assert s.apply(late)
+    assert held(s) == {mine.dot, late.dot}
+
+
+def test_a_superseding_record_replaces_what_it_covers():
+    s = store()
+    s.apply(rec("a", 1))
+    s.apply(rec("b", 1))
+    assert s.apply(rec("c", 1, {"a": 1}))
+    assert held(s) == {Dot("b", 1), Dot("c", 1)}
+    assert s.apply(rec("a", 2, {"a": 1, "b": 1, "c": 1}))
+    assert held(s) == {Dot("a", 2)}
+
+
+def test_obsolete_record_is_ignored_but_known():
+    s = store()
+    assert s.apply(rec("b", 1, {"a": 1}))
+    old = rec("a", 1)
+    assert not s.apply(old)  # superseded by what we hold
+    assert held(s) == {Dot("b", 1)} and s.knowledge.contains(old.dot)
+    assert old not in s.missing_for(Knowledge())
+    assert not s.apply(old)
+
+
+def test_duplicate_apply_returns_false():
+    s = store()
+    r = rec("a", 1)
+    assert s.apply(r)
+    s.take_dirty()
+    assert not s.apply(r)
+    assert not s.take_dirty()
+    assert held(s) == {r.dot} and len(s) == 1
+
+
+def test_remote_record_with_our_id_bumps_our_counter():
+    s = store("a")
+    s.put("/x", {})
+    assert s.apply(rec("a", 5))  # a write of ours we had lost
+    assert s.counter == 5
+    assert s.put("/y", {}).dot == Dot("a", 6)
+    s.apply(rec("a", 3, key="/q"))  # lower counter: no change
+    assert s.counter == 6
+    assert not s.apply(rec("a", 1, key="/x"))  # already known: still no change
+    assert s.counter == 6
+
+
+def test_our_next_counter_arriving_from_elsewhere_is_not_reused():
+    s = store("a")
+    assert s.apply(rec("a", 1))
+    assert s.counter == 1 and s.put("/k", {}).dot == Dot("a", 2)
+
+
+def test_obsolete_own_record_still_bumps_the_counter():
+    s = store("a")
+    s.apply(rec("b", 1, {"a": 7}))
+    assert not s.apply(rec("a", 7))
+    assert s.counter == 7 and s.put("/k", {}).dot == Dot("a", 8)
+
+
+def test_merged_knowledge_of_our_own_dots_is_never_reused():
+    s = store("a")
+    # Peers know a:1 and a:2 (superseded by b:1, so no record of ours comes back).
+    s.apply(rec("b", 1, {"a": 2}))
+    s.merge_knowledge(Knowledge.of_dots([Dot("a", 1), Dot("a", 2), Dot("b", 1)]))
+    r = s.put("/other", {})
+    assert r.dot.counter > 2
+
+
+def test_a_context_naming_our_dots_raises_our_counter():
+    s = store("a")
+    # We wrote a:1..a:7 on /k and lost them; b's write superseding a:7 reaches us first.
+    s.apply(rec("b", 1, {"a": 7}))
+    r = s.put("/k", {"x": 1})
+    assert not r.context.covers(r.dot)
+    assert r.dot.counter > 7
+
+
+def test_merge_knowledge():
+    s = store()
+    s.apply(rec("a", 1))
+    s.take_dirty()
+    assert s.merge_knowledge(Knowledge.of_dots([Dot("a", 1), Dot("a", 2)]))
+    assert s.knowledge.contains(Dot("a", 2))
+    assert s.take_dirty().knowledge
+    assert not s.merge_knowledge(Knowledge.of_dots([Dot("a", 2)]))
+    assert not s.apply(rec("a", 2))  # learned: never fetched or applied again
+
+
+def test_winner_only_keeps_the_highest_rank():
+    s = store(winner_only=True)
+    a1, b1 = rec("a", 1), rec("b", 1)
+    assert s.apply(a1)
+    assert s.apply(b1)  # b1 outranks a1 (same history size, larger dot)
+    assert held(s) == {b1.dot}
+    assert not s.apply(rec("a", 1))  # duplicate
+    c = rec("c", 1, {"a": 1})  # history 2: outranks b1
+    assert s.apply(c) and held(s) == {c.dot}
+    assert not s.apply(rec("a", 2))  # concurrent, lower rank: dropped, but known
+    assert s.knowledge.contains(Dot("a", 2)) and held(s) == {c.dot}
+
+
+# -- merge properties over causally consistent histories -----------------------------------
+
+history_permutations = histories(key_pool=KEY_POOL, max_writes=10).flatmap(
+    lambda vs: st.tuples(st.just(vs), st.permutations(vs), st.permutations(vs))
+)
+
+
+def expected_maximal(versions: list[Record]) -> dict[str, set[Dot]]:
+    by_key: dict[str, set[Dot]] = {}
+    for key in {v.key for v in versions}:
+        by_key[key] = maximal([v for v in versions if v.key == key])
+    return by_key
+
+
+@given(history_permutations)
+def test_any_order_yields_exactly_the_maximal_versions(case):
+    versions, order1, order2 = case
+    results = []
+    for order in (order1, order2):
+        s = store()
+        for record in order:
+            changed = s.apply(record)
+            assert changed == (record.dot in held(s, record.key))
+        for key, dots in expected_maximal(versions).items():
+            assert held(s, key) == dots
+            entry = s.get(key)
+            assert [v.rank for v in entry.versions] == sorted(
+                (v.rank for v in entry.versions), reverse=True
+            )
+        assert s.knowledge == Knowledge.of_dots(v.dot for v in versions)
+        results.append(state(s))
+    assert results[0] == results[1]
+
+
+@given(history_permutations, st.data())
+def test_duplicates_and_replays_change_nothing(case, data):
+    versions, order, _ = case
+    s = store()
+    for record in order:
+        s.apply(record)
+    before = state(s)
+    for record in data.draw(st.lists(st.sampled_from(versions), max_size=10)):
+        assert not s.apply(record)
+    assert state(s) == before
+
+
+@given(history_permutations)
+def test_winner_only_converges_to_the_highest_rank(case):
+    versions, order1, order2 = case
+    results = []
+    for order in (order1, order2):
+        s = store(winner_only=True)
+        for record in order:
+            s.apply(record)
+        for key in {v.key for v in versions}:
+            best = max((v for v in versions if v.key == key), key=lambda v: v.rank)
+            assert held(s, key) == {best.dot}
+            assert s.get(key).winner == best and not s.get(key).conflict
+        results.append(state(s))
+    assert results[0] == results[1]
+
+
+@given(history_permutations, st.sampled_from(KEY_POOL), small_values)
+def test_local_put_supersedes_every_sibling_seen(case, key, value):
+    _, order, _ = case
+    s = store()
+    for record in order[: len(order) // 2 + 1]:
+        s.apply(record)
+    before = held(s, key)
+    r = s.put(key, value)
+    assert held(s, key) == {r.dot}
+    assert all(r.context.covers(dot) for dot in before)
+    assert r.dot.node == "me" and not r.context.covers(r.dot)
+
+
+@given(history_permutations, dot_sets)
+def test_missing_for(case, known):
+    _, order, _ = case
+    s = store()
+    for record in order:
+        s.apply(record)
+    knowledge = Knowledge.of_dots(known)
+    found = s.missing_for(knowledge)
+    assert [r.dot for r in found] == sorted(r.dot for r in s.records() if r.dot not in known)
+    assert all(s.record(r.dot) is r for r in found)
+    assert s.missing_for(s.knowledge) == []
+
+
+# -- persistence seam ----------------------------------------------------------------------
+
+
+def test_take_dirty_reports_added_and_removed():
+    s = store()
+    assert not s.take_dirty()
+    r1 = s.put("/k", {"x": 1})
+    d = s.take_dirty()
+    assert d and d.added == {r1.dot: r1} and d.removed == set() and d.knowledge and d.counter
+    r2 = s.put("/k", {"x": 2})
+    d = s.take_dirty()
+    assert d.added == {r2.dot: r2} and d.removed == {r1.dot}
+    r3 = s.put("/k", {"x": 3})
+    r4 = s.put("/k", {"x": 4})  # r3 came and went between two takes: reported as neither
+    d = s.take_dirty()
+    assert d.added == {r4.dot: r4} and d.removed == {r2.dot} and r3.dot not in d.removed
+    assert not s.take_dirty()
+
+
+def test_take_dirty_after_remote_records():
+    s = store()
+    s.apply(rec("a", 1))
+    s.take_dirty()
+    assert s.apply(rec("b", 1, {"a": 2}))
+    d = s.take_dirty()
+    assert d.knowledge and not d.counter
+    assert Dot("a", 1) in d.removed
+
+
+@given(history_permutations, st.lists(st.booleans(), max_size=12), st.sampled_from(KEY_POOL))
+def test_dirty_deltas_replay_to_the_records_held(case, takes, key):
+    """Applying every delta to a saved copy always gives exactly the records held."""
+    _, order, _ = case
+    s = store()
+    saved: dict[Dot, Record] = {}
+
+    def save():
+        d = s.take_dirty()
+        assert not (set(d.added) & d.removed)
+        for dot in d.removed:
+            del saved[dot]
+        saved.update(d.added)
+
+    for record, take in zip(order, takes + [False] * len(order), strict=False):
+        s.apply(record)
+        if take:
+            save()
+    s.put(key, {"local": 1})
+    save()
+    assert saved == {r.dot: r for r in s.records()}
+
+
+@given(history_permutations, st.sampled_from(KEY_POOL))
+def test_load_restores(case, key):
+    _, order, _ = case
+    s = store()
+    for record in order:
+        s.apply(record)
+    s.put("/local", {"n": 1})
+    restored = store()
+    restored.load(list(s.records()), s.knowledge.copy(), s.counter)
+    assert state(restored) == state(s)
+    assert restored.counter == s.counter and not restored.take_dirty()
+    for k in s.keys(include_deleted=True):
+        assert restored.get(k) == s.get(k)
+    assert restored.missing_for(Knowledge()) == s.missing_for(Knowledge())
+    assert restored.put(key, {}) == s.put(key, {})
+
+
+def test_record_lookup_and_len():
+    s = store()
+    r = s.put("/k", {})
+    s.apply(rec("b", 1))
+    assert len(s) == 2 and s.record(r.dot) is r and s.record(Dot("x", 1)) is None
+    assert sorted(x.dot for x in s.records()) == [Dot("b", 1), r.dot]

@@ -1,0 +1,463 @@
+"""Datagram codec: a versioned msgpack envelope, and strict validation of every decoded field.
+
+Every datagram is a msgpack array ``[version, type, sender, ...]``. `decode` raises only
+`DecodeError`, whose `reason` names the drop counter ("malformed", "version", "type",
+"invalid", "oversize"). docs/wire-protocol.md describes each message type byte by byte.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import msgpack
+
+from wmds.core.dot import Dot
+from wmds.core.errors import DecodeError, ValidationError
+from wmds.core.ids import check_key, check_node_id, check_topic, check_value
+from wmds.core.knowledge import Knowledge
+from wmds.core.messages import (
+    Address,
+    Beacon,
+    End,
+    Fragment,
+    Message,
+    Nack,
+    Records,
+    Request,
+    TopicDigest,
+)
+from wmds.core.record import Record
+from wmds.core.vclock import VersionVector
+
+VERSION = 1
+
+T_BEACON = 1
+T_RECORDS = 2
+T_REQUEST = 3
+T_END = 4
+T_FRAGMENT = 5
+T_NACK = 6
+
+TYPE_NAMES = {
+    T_BEACON: "beacon",
+    T_RECORDS: "records",
+    T_REQUEST: "request",
+    T_END: "end",
+    T_FRAGMENT: "fragment",
+    T_NACK: "nack",
+}
+
+MAX_COUNTER = 2**63 - 1
+TEXT_MAX = 64  # name, role, JAUS id, host
+CONTEXT_MAX = 4096  # origins in one record's context
+KNOWLEDGE_ORIGINS_MAX = 65536  # origins in one knowledge
+# Exceptions expanded from one knowledge, in all: a few bytes of runs can name millions of
+# counters, so this bounds what one request or End can make a receiver allocate.
+KNOWLEDGE_EXCEPTIONS_MAX = 100_000
+
+_ARRAY_HEADER_MAX = 5  # bytes of the largest msgpack array header
+
+
+def packb(obj: object) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def value_size(value: object) -> int:
+    """Encoded size of a value, the figure the record size limit applies to."""
+    return len(packb(value))
+
+
+def _array_header(n: int) -> bytes:
+    if n <= 15:
+        return bytes([0x90 | n])
+    if n <= 0xFFFF:
+        return b"\xdc" + n.to_bytes(2, "big")
+    return b"\xdd" + n.to_bytes(4, "big")
+
+
+# -- encoding --------------------------------------------------------------------------------
+
+
+def encode_beacon(beacon: Beacon) -> bytes:
+    address = list(beacon.address) if beacon.address is not None else None
+    topics = [[d.topic, d.count, d.hash] for d in beacon.topics]
+    return packb(
+        [
+            VERSION,
+            T_BEACON,
+            beacon.sender,
+            beacon.name,
+            beacon.role,
+            beacon.jaus_id,
+            address,
+            beacon.interval_ms,
+            beacon.part,
+            beacon.parts,
+            topics,
+        ]
+    )
+
+
+def encode_knowledge(knowledge: Knowledge) -> list[Any]:
+    out: list[Any] = []
+    for node, base, exceptions in knowledge.entries():
+        runs: list[int] = []
+        for counter in exceptions:
+            if runs and counter == runs[-1] + 1:
+                runs[-1] = counter
+            else:
+                runs.extend((counter, counter))
+        out.append([node, base, runs])
+    return out
+
+
+def encode_request(request: Request) -> bytes:
+    return packb(
+        [
+            VERSION,
+            T_REQUEST,
+            request.sender,
+            request.topic,
+            request.req_id,
+            encode_knowledge(request.knowledge),
+        ]
+    )
+
+
+def encode_end(end: End) -> bytes:
+    return packb(
+        [
+            VERSION,
+            T_END,
+            end.sender,
+            end.topic,
+            end.req_id,
+            end.batches,
+            encode_knowledge(end.knowledge),
+        ]
+    )
+
+
+def encode_fragment(fragment: Fragment) -> bytes:
+    return packb(
+        [
+            VERSION,
+            T_FRAGMENT,
+            fragment.sender,
+            fragment.msg_id,
+            fragment.index,
+            fragment.total,
+            fragment.chunk,
+        ]
+    )
+
+
+def encode_nack(nack: Nack) -> bytes:
+    runs: list[int] = []
+    for index in sorted(set(nack.missing)):
+        if runs and index == runs[-1] + 1:
+            runs[-1] = index
+        else:
+            runs.extend((index, index))
+    return packb([VERSION, T_NACK, nack.sender, nack.msg_id, runs])
+
+
+def _context_item(context: VersionVector, origin: str) -> object:
+    if not context:
+        return None
+    return {("" if node == origin else node): counter for node, counter in context.items()}
+
+
+def encode_records(
+    sender: str,
+    topic: str,
+    req_id: int,
+    seq: int,
+    records: Sequence[Record],
+    max_size: int,
+) -> list[bytes]:
+    """Pack records into as few Records messages as fit `max_size` bytes each.
+
+    Records are grouped in runs by origin with counters as deltas, so a batch costs little
+    more than its keys and values. A record too large for a datagram on its own comes back
+    as a message of its own, larger than `max_size`: the caller fragments it. Sequence
+    numbers run from `seq` upwards, one per message returned.
+    """
+    ordered = sorted(records, key=lambda r: r.dot)
+    prefix_parts = [packb(VERSION), packb(T_RECORDS), packb(sender), packb(topic), packb(req_id)]
+    fixed = _ARRAY_HEADER_MAX + sum(len(p) for p in prefix_parts) + 9 + _ARRAY_HEADER_MAX
+    messages: list[bytes] = []
+    runs: list[tuple[str, list[bytes]]] = []
+    size = fixed
+    last_counter = 0
+
+    def flush() -> None:
+        nonlocal runs, size
+        if not runs:
+            return
+        body = bytearray(_array_header(7))
+        for part in prefix_parts:
+            body += part
+        body += packb(seq + len(messages))
+        body += _array_header(len(runs))
+        for origin, items in runs:
+            body += _array_header(2)
+            body += packb(origin)
+            body += _array_header(len(items))
+            for item in items:
+                body += item
+        messages.append(bytes(body))
+        runs = []
+        size = fixed
+
+    for record in ordered:
+        origin = record.dot.node
+        new_run = not runs or runs[-1][0] != origin
+        delta = record.dot.counter if new_run else record.dot.counter - last_counter
+        items = _record_items(record, delta, origin)
+        # A new run adds a 2-array header, the origin and an items-array header.
+        run_cost = len(packb(origin)) + 2 * _ARRAY_HEADER_MAX
+        cost = sum(len(i) for i in items) + (run_cost if new_run else 0)
+        if runs and size + cost > max_size:
+            flush()
+            new_run = True
+            items = _record_items(record, record.dot.counter, origin)
+            cost = sum(len(i) for i in items) + run_cost
+        if new_run:
+            runs.append((origin, []))
+        runs[-1][1].extend(items)
+        size += cost
+        last_counter = record.dot.counter
+    flush()
+    return messages
+
+
+def _record_items(record: Record, delta: int, origin: str) -> list[bytes]:
+    """The four encoded elements of one record in a run: key, value, counter delta, context."""
+    return [
+        packb(record.key),
+        packb(record.value),
+        packb(delta),
+        packb(_context_item(record.context, origin)),
+    ]
+
+
+def encode(message: Message, max_size: int = 1 << 30) -> bytes:
+    """Encode one message (Records must fit one message: use `encode_records` to split)."""
+    if isinstance(message, Beacon):
+        return encode_beacon(message)
+    if isinstance(message, Request):
+        return encode_request(message)
+    if isinstance(message, End):
+        return encode_end(message)
+    if isinstance(message, Fragment):
+        return encode_fragment(message)
+    if isinstance(message, Nack):
+        return encode_nack(message)
+    encoded = encode_records(
+        message.sender, message.topic, message.req_id, message.seq, message.records, max_size
+    )
+    if len(encoded) != 1:
+        raise ValueError("records do not fit one message; use encode_records")
+    return encoded[0]
+
+
+# -- decoding --------------------------------------------------------------------------------
+
+
+def peek_type(data: bytes) -> str:
+    """The message type name of a datagram without full validation ('unknown' if unreadable)."""
+    if len(data) >= 3 and data[0] & 0xF0 == 0x90 and data[1] == VERSION:
+        return TYPE_NAMES.get(data[2], "unknown")
+    return "unknown"
+
+
+def decode(data: bytes, max_size: int) -> Message:
+    """Decode and validate one datagram or reassembled message of at most `max_size` bytes."""
+    if len(data) > max_size:
+        raise DecodeError("oversize", f"{len(data)} bytes > {max_size}")
+    try:
+        obj = msgpack.unpackb(
+            data,
+            raw=False,
+            use_list=True,
+            strict_map_key=True,
+            ext_hook=_reject_ext,
+        )
+    except DecodeError:
+        raise
+    except Exception as exc:  # msgpack raises many types on garbage; all mean the same here
+        raise DecodeError("malformed", type(exc).__name__) from None
+    if not isinstance(obj, list) or len(obj) < 3:
+        raise DecodeError("malformed", "not an envelope")
+    if obj[0] != VERSION or type(obj[0]) is not int:
+        raise DecodeError("version", f"unsupported version {obj[0]!r}")
+    kind = obj[1]
+    if type(kind) is not int:
+        raise DecodeError("type", f"message type {kind!r} is not an integer")
+    try:
+        sender = check_node_id(obj[2])
+        if kind == T_BEACON:
+            return _decode_beacon(sender, obj)
+        if kind == T_RECORDS:
+            return _decode_records(sender, obj)
+        if kind == T_REQUEST:
+            _expect(len(obj) == 6, "request length")
+            return Request(sender, check_topic(obj[3]), _uint(obj[4]), _knowledge(obj[5]))
+        if kind == T_END:
+            _expect(len(obj) == 7, "end length")
+            return End(
+                sender, check_topic(obj[3]), _uint(obj[4]), _uint(obj[5]), _knowledge(obj[6])
+            )
+        if kind == T_FRAGMENT:
+            return _decode_fragment(sender, obj)
+        if kind == T_NACK:
+            _expect(len(obj) == 5, "nack length")
+            missing = _expand_runs(obj[4], 0xFFFF)
+            _expect(not missing or missing[-1] < 0xFFFF, "nack index")
+            return Nack(sender, _uint(obj[3]), tuple(missing))
+    except ValidationError as exc:
+        raise DecodeError("invalid", str(exc)) from None
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:
+        raise DecodeError("invalid", f"{type(exc).__name__}: {exc}") from None
+    raise DecodeError("type", f"unknown message type {kind!r}")
+
+
+def _reject_ext(code: int, data: bytes) -> object:
+    raise DecodeError("malformed", f"msgpack extension type {code}")
+
+
+def _expect(condition: bool, what: str) -> None:
+    if not condition:
+        raise ValidationError(f"bad {what}")
+
+
+def _uint(value: object, limit: int = MAX_COUNTER) -> int:
+    if type(value) is not int or not 0 <= value <= limit:
+        raise ValidationError(f"expected an integer in 0..{limit}, got {value!r}")
+    return value
+
+
+def _text(value: object) -> str:
+    if not isinstance(value, str) or len(value) > TEXT_MAX:
+        raise ValidationError(f"expected a string of at most {TEXT_MAX} characters")
+    return value
+
+
+def _address(value: object) -> Address | None:
+    if value is None:
+        return None
+    _expect(isinstance(value, list) and len(value) == 2, "address")
+    assert isinstance(value, list)
+    return _text(value[0]), _uint(value[1], 0xFFFF)
+
+
+def _decode_beacon(sender: str, obj: list[Any]) -> Beacon:
+    _expect(len(obj) == 11, "beacon length")
+    parts = _uint(obj[9], 255)
+    part = _uint(obj[8], 255)
+    _expect(parts >= 1 and part < parts, "beacon part")
+    topics_raw = obj[10]
+    _expect(isinstance(topics_raw, list) and len(topics_raw) <= 256, "beacon topics")
+    topics = []
+    for item in topics_raw:
+        _expect(isinstance(item, list) and len(item) == 3, "topic digest")
+        digest = item[2]
+        _expect(isinstance(digest, bytes) and len(digest) == 8, "digest hash")
+        topics.append(TopicDigest(check_topic(item[0]), _uint(item[1]), digest))
+    return Beacon(
+        sender=sender,
+        name=_text(obj[3]),
+        role=_text(obj[4]),
+        jaus_id=_text(obj[5]),
+        address=_address(obj[6]),
+        interval_ms=_uint(obj[7], 3_600_000),
+        part=part,
+        parts=parts,
+        topics=tuple(topics),
+    )
+
+
+def _knowledge(raw: object) -> Knowledge:
+    _expect(isinstance(raw, list) and len(raw) <= KNOWLEDGE_ORIGINS_MAX, "knowledge")
+    assert isinstance(raw, list)
+    entries = []
+    seen: set[str] = set()
+    budget = KNOWLEDGE_EXCEPTIONS_MAX
+    for item in raw:
+        _expect(isinstance(item, list) and len(item) == 3, "knowledge entry")
+        node = check_node_id(item[0])
+        _expect(node not in seen, "knowledge entry (repeated origin)")
+        seen.add(node)
+        base = _uint(item[1])
+        exceptions = tuple(_expand_runs(item[2], budget, above=base))
+        budget -= len(exceptions)
+        entries.append((node, base, exceptions))
+    return Knowledge.from_entries(entries)
+
+
+def _expand_runs(raw: object, max_items: int, above: int = -1) -> list[int]:
+    """Inclusive runs [first, last, first, last, ...], strictly ascending, above `above`."""
+    _expect(isinstance(raw, list) and len(raw) % 2 == 0, "runs")
+    assert isinstance(raw, list)
+    out: list[int] = []
+    previous = above
+    for i in range(0, len(raw), 2):
+        first, last = _uint(raw[i]), _uint(raw[i + 1])
+        _expect(previous < first <= last, "runs order")
+        _expect(len(out) + (last - first + 1) <= max_items, "runs size")
+        out.extend(range(first, last + 1))
+        previous = last
+    return out
+
+
+def _context(raw: object, origin: str) -> VersionVector:
+    if raw is None:
+        return VersionVector()
+    _expect(isinstance(raw, dict) and 0 < len(raw) <= CONTEXT_MAX, "context")
+    assert isinstance(raw, dict)
+    entries = {}
+    for node, counter in raw.items():
+        name = origin if node == "" else check_node_id(node)
+        _expect(name not in entries, "context (repeated origin)")
+        entries[name] = _uint(counter)
+        _expect(entries[name] > 0, "context counter")
+    return VersionVector(entries)
+
+
+def _decode_records(sender: str, obj: list[Any]) -> Records:
+    _expect(len(obj) == 7, "records length")
+    topic = check_topic(obj[3])
+    req_id, seq = _uint(obj[4]), _uint(obj[5])
+    runs = obj[6]
+    _expect(isinstance(runs, list), "runs")
+    records: list[Record] = []
+    for run in runs:
+        _expect(isinstance(run, list) and len(run) == 2, "run")
+        origin = check_node_id(run[0])
+        items = run[1]
+        _expect(isinstance(items, list) and len(items) % 4 == 0 and items, "run items")
+        counter = 0
+        for i in range(0, len(items), 4):
+            key = check_key(items[i])
+            value = items[i + 1]
+            if value is not None:
+                check_value(value)
+            delta = _uint(items[i + 2])
+            _expect(delta > 0, "counter delta")
+            counter += delta
+            _expect(counter <= MAX_COUNTER, "counter")
+            context = _context(items[i + 3], origin)
+            _expect(context.get(origin) < counter, "context of own origin")
+            records.append(Record(topic, key, value, Dot(origin, counter), context))
+    return Records(sender, topic, req_id, seq, tuple(records))
+
+
+def _decode_fragment(sender: str, obj: list[Any]) -> Fragment:
+    _expect(len(obj) == 7, "fragment length")
+    msg_id, index, total = _uint(obj[3]), _uint(obj[4], 0xFFFF), _uint(obj[5], 0xFFFF)
+    _expect(total >= 2 and index < total, "fragment index")
+    chunk = obj[6]
+    _expect(isinstance(chunk, bytes) and chunk, "fragment chunk")
+    return Fragment(sender, msg_id, index, total, chunk)

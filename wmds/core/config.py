@@ -1,0 +1,83 @@
+"""`ReplicaConfig`: identity, subscriptions and every tunable of a replica, validated once."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from wmds.core.codec import TEXT_MAX
+from wmds.core.errors import ValidationError
+from wmds.core.ids import check_node_id, check_topic
+from wmds.core.messages import Address
+
+MiB = 1024 * 1024
+TOPICS_MAX = 1000  # subscribed topics (their digests must fit 255 beacon parts)
+BEACON_INTERVAL_MAX = 600.0  # s, however large the team
+
+
+@dataclass(frozen=True)
+class ReplicaConfig:
+    node_id: str
+    address: Address | None = None  # unicast address announced in beacons
+    name: str = ""
+    role: str = ""
+    jaus_id: str = ""
+    topics: frozenset[str] = frozenset()  # subscriptions
+    subscribe_all: bool = False  # store every topic seen on the network
+    winner_only: frozenset[str] = frozenset()  # topics resolved to one version at once
+
+    max_datagram: int = 1200  # bytes of one datagram payload
+    max_value_bytes: int = 4 * MiB  # largest value accepted by put (and fragmented)
+    batch_delay: float = 0.005  # s: local writes are batched this long before multicast
+    beacon_interval: float = 1.0  # s, for a small team
+    beacon_jitter: float = 0.25  # fraction of the interval
+    beacon_team_scale: int = 20  # beyond this many nodes the interval grows with the team
+    peer_timeout_beacons: float = 4.0  # a peer is lost after this many of its intervals
+    request_jitter: float = 0.2  # s: random wait before a catch-up request
+    request_min_interval: float = 0.5  # s between two requests for one topic
+    request_timeout: float = 3.0  # s without answer traffic before a request is given up
+    gap_delay: float = 0.1  # s a gap in live updates may last before a request
+    send_budget: int = 250_000  # bytes/s for catch-up answers and fragments (token bucket)
+    send_burst: int = 24_000  # bytes the bucket holds
+    max_answer_queue: int = 8 * MiB  # bytes of queued answers beyond which requests are refused
+    fragment_cache_bytes: int = 16 * MiB  # sent fragments kept for gap requests
+    fragment_cache_ttl: float = 30.0  # s
+    reassembly_bytes: int = 64 * MiB  # partial messages being reassembled, in all
+    nack_delay: float = 0.2  # s of silence before asking for missing fragments
+    max_nacks: int = 6  # gap requests for one message before giving up on it
+    seed: int | None = None  # jitter source; None derives it from node id and incarnation
+    # How many times this node's data has been opened before (the storage layer counts):
+    # message and request ids start from it, so a restarted node never repeats its old ids.
+    incarnation: int = 0
+
+    extra: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_node_id(self.node_id)
+        for name in ("name", "role", "jaus_id"):
+            if len(getattr(self, name)) > TEXT_MAX:
+                raise ValidationError(f"{name} must be at most {TEXT_MAX} characters")
+        if self.address is not None and len(self.address[0]) > TEXT_MAX:
+            raise ValidationError(f"address host must be at most {TEXT_MAX} characters")
+        if not 0 <= self.incarnation < 2**30:
+            raise ValidationError("incarnation must be in 0..2**30")
+        if len(self.topics) > TOPICS_MAX:
+            raise ValidationError(f"at most {TOPICS_MAX} topics can be subscribed")
+        for topic in self.topics | self.winner_only:
+            check_topic(topic)
+        if self.max_datagram < 512:
+            raise ValidationError("max_datagram must be at least 512 bytes")
+        if self.max_value_bytes < 1024:
+            raise ValidationError("max_value_bytes must be at least 1 KiB")
+        for name in ("batch_delay", "beacon_interval", "request_timeout", "nack_delay"):
+            if getattr(self, name) <= 0:
+                raise ValidationError(f"{name} must be positive")
+        if self.send_budget <= 0 or self.send_burst < self.max_datagram:
+            raise ValidationError("send_budget must be positive and send_burst >= max_datagram")
+
+    @property
+    def max_message(self) -> int:
+        """Largest reassembled message: one record at the value limit plus its envelope."""
+        return self.max_value_bytes + 64 * 1024
+
+    def subscribes(self, topic: str) -> bool:
+        return self.subscribe_all or topic in self.topics

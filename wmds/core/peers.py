@@ -1,0 +1,87 @@
+"""`PeerTable`: what a replica knows of the other nodes, learned from their beacons."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from wmds.core.knowledge import Knowledge
+from wmds.core.messages import Address, Beacon, TopicDigest
+
+
+@dataclass
+class PeerInfo:
+    node_id: str
+    name: str
+    role: str
+    jaus_id: str
+    address: Address
+    last_heard: float
+    interval: float  # the peer's beacon interval (s)
+    topics: dict[str, TopicDigest] = field(default_factory=dict)
+
+    def sync_state(self, topic: str, mine: Knowledge) -> tuple[bool, int]:
+        """(caught up, how many updates the peer has that we may lack) for one topic."""
+        digest = self.topics.get(topic)
+        if digest is None:
+            return True, 0
+        count, hash_ = mine.digest()
+        if hash_ == digest.hash:
+            return True, 0
+        return False, max(0, digest.count - count)
+
+
+class PeerTable:
+    def __init__(self, timeout_beacons: float) -> None:
+        self._peers: dict[str, PeerInfo] = {}
+        self._timeout_beacons = timeout_beacons
+
+    def __len__(self) -> int:
+        return len(self._peers)
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return iter(list(self._peers.values()))
+
+    def get(self, node_id: str) -> PeerInfo | None:
+        return self._peers.get(node_id)
+
+    def heard_beacon(self, beacon: Beacon, source: Address, now: float) -> tuple[PeerInfo, bool]:
+        """Update (or create) the peer; returns it and whether it is new."""
+        address = beacon.address or source
+        interval = max(beacon.interval_ms / 1000.0, 0.001)
+        peer = self._peers.get(beacon.sender)
+        new = peer is None
+        if peer is None:
+            peer = PeerInfo(
+                beacon.sender, beacon.name, beacon.role, beacon.jaus_id, address, now, interval
+            )
+            self._peers[beacon.sender] = peer
+        else:
+            peer.name, peer.role, peer.jaus_id = beacon.name, beacon.role, beacon.jaus_id
+            peer.address, peer.last_heard, peer.interval = address, now, interval
+        if beacon.part == 0:
+            peer.topics = {}
+        for digest in beacon.topics:
+            peer.topics[digest.topic] = digest
+        return peer, new
+
+    def heard(self, node_id: str, now: float) -> None:
+        peer = self._peers.get(node_id)
+        if peer is not None:
+            peer.last_heard = now
+
+    def expire(self, now: float, own_interval: float) -> list[str]:
+        """Forget peers unheard for `timeout_beacons` of their interval, or of ours.
+
+        A peer's interval grows with the team, so the one it announced while it was just
+        starting may be far shorter than its next one: our own interval (we see about the
+        same team) is the floor that keeps a large team from flapping.
+        """
+        floor = max(self._timeout_beacons * own_interval, 3.0)
+        lost = [
+            p.node_id
+            for p in self._peers.values()
+            if now - p.last_heard > max(self._timeout_beacons * p.interval, floor)
+        ]
+        for node_id in lost:
+            del self._peers[node_id]
+        return lost

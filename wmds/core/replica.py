@@ -1,0 +1,571 @@
+"""`Replica`: the sans-IO replication state machine of one WMDS node.
+
+Datagrams and the current time go in (`receive_datagram`, `handle_timer`), datagrams to send
+(`datagrams_to_send`), the next timer (`get_timer`) and events (`next_event`) come out. The
+local API (`put`, `delete`, `get`, `keys`) works on the replica's own stores only; nothing
+here blocks, sleeps, reads a clock or touches a socket. docs/replication.md explains the
+protocol; docs/wire-protocol.md the datagrams.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import Counter, deque
+from dataclasses import dataclass, field, replace
+
+from wmds.core.codec import (
+    decode,
+    encode_beacon,
+    encode_end,
+    encode_records,
+    encode_request,
+    packb,
+    peek_type,
+    value_size,
+)
+from wmds.core.config import BEACON_INTERVAL_MAX, TOPICS_MAX, ReplicaConfig
+from wmds.core.errors import DecodeError, LimitError, NotSubscribedError
+from wmds.core.events import (
+    Event,
+    KeyChanged,
+    PeerJoined,
+    PeerLost,
+    SyncFinished,
+    TopicSubscribed,
+)
+from wmds.core.fragments import Fragmenter, Reassembler
+from wmds.core.ids import Value, check_topic
+from wmds.core.knowledge import Knowledge
+from wmds.core.messages import (
+    Address,
+    Beacon,
+    End,
+    Fragment,
+    Message,
+    Nack,
+    Records,
+    Request,
+    TopicDigest,
+)
+from wmds.core.pacing import TokenBucket
+from wmds.core.peers import PeerInfo, PeerTable
+from wmds.core.record import Entry, Record
+from wmds.core.store import Dirty, TopicStore
+
+UDP_MAX = 65507
+EXPIRY_CHECK = 1.0  # s between two looks for lost peers
+
+
+@dataclass
+class ReplicaStats:
+    """Counters a node shows to its operator; drops are counted by reason, never raised."""
+
+    sent: Counter[str] = field(default_factory=Counter)  # datagrams by message type
+    sent_bytes: Counter[str] = field(default_factory=Counter)
+    received: Counter[str] = field(default_factory=Counter)
+    received_bytes: int = 0
+    dropped: Counter[str] = field(default_factory=Counter)  # bad input, by reason
+    ignored: Counter[str] = field(default_factory=Counter)  # valid but not for us
+    refused: Counter[str] = field(default_factory=Counter)  # requests not answered
+
+
+@dataclass
+class Changes:
+    """What the storage layer must write: per topic, the store's dirty state."""
+
+    topics: dict[str, tuple[Dirty, TopicStore]]
+    dropped_topics: set[str]
+
+    def __bool__(self) -> bool:
+        return bool(self.topics or self.dropped_topics)
+
+
+@dataclass
+class _Pending:
+    """A catch-up request of ours waiting for its answer."""
+
+    req_id: int
+    peer: str
+    deadline: float
+    received: set[int] = field(default_factory=set)
+    records: int = 0
+    end: End | None = None
+
+
+@dataclass
+class _Queued:
+    data: bytes
+    dest: Address | None
+    answer: tuple[Address, str] | None  # the catch-up answer this datagram belongs to
+
+
+class Replica:
+    def __init__(self, config: ReplicaConfig) -> None:
+        self.config = config
+        self.node_id = config.node_id
+        self.address: Address = config.address or (config.node_id, 0)
+        seed = config.seed
+        if seed is None:
+            seed = f"wmds:{config.node_id}:{config.incarnation}"
+        self._rng = random.Random(seed)
+        self.stats = ReplicaStats()
+        # Last counters of topics no longer (or not yet) held: a store made anew for such a
+        # topic continues from there, so a dot is never reused within this process either.
+        self._counter_floor: dict[str, int] = {}
+        self._stores: dict[str, TopicStore] = {}
+        for topic in sorted(config.topics):
+            self._stores[topic] = self._new_store(topic)
+        self._dropped_topics: set[str] = set()
+        self._peers = PeerTable(config.peer_timeout_beacons)
+        self._events: deque[Event] = deque()
+        self._urgent: deque[tuple[bytes, Address | None]] = deque()
+        self._bulk: deque[_Queued] = deque()
+        self._bulk_bytes = 0
+        self._answers: Counter[tuple[Address, str]] = Counter()
+        self._bucket = TokenBucket(config.send_budget, config.send_burst)
+        self._fragmenter = Fragmenter(
+            self.node_id,
+            config.max_datagram,
+            config.fragment_cache_bytes,
+            config.fragment_cache_ttl,
+            first_id=(config.incarnation << 32) + 1,
+        )
+        self._reassembler = Reassembler(
+            self.node_id,
+            config.max_message,
+            config.reassembly_bytes,
+            config.nack_delay,
+            config.max_nacks,
+        )
+        self._pending_writes: dict[str, list[Record]] = {}
+        self._flush_at: float | None = None
+        self._scheduled: dict[str, tuple[float, str, Address]] = {}
+        self._outstanding: dict[str, _Pending] = {}
+        self._last_request: dict[str, float] = {}
+        self._next_req_id = (config.incarnation << 32) + 1
+        self._started = False
+        self._next_beacon = 0.0
+        self._next_expiry = 0.0
+
+    # -- local API -----------------------------------------------------------------------
+
+    def put(self, topic: str, key: str, value: Value, now: float) -> Record:
+        """Write a value locally; it is multicast within `batch_delay`."""
+        store = self._local_store(topic)
+        record = store.put(key, value)
+        self._written(record, now)
+        return record
+
+    def delete(self, topic: str, key: str, now: float) -> Record | None:
+        """Write a tombstone for `key`; None when the key was never held."""
+        store = self._local_store(topic)
+        record = store.delete(key)
+        if record is not None:
+            self._written(record, now)
+        return record
+
+    def get(self, topic: str, key: str) -> Entry | None:
+        return self._local_store(topic).get(key)
+
+    def keys(self, topic: str, prefix: str = "/") -> list[str]:
+        return self._local_store(topic).keys(prefix)
+
+    def store(self, topic: str) -> TopicStore:
+        return self._local_store(topic)
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._stores)
+
+    def subscribe(self, topic: str) -> None:
+        check_topic(topic)
+        if topic not in self._stores:
+            if len(self._stores) >= TOPICS_MAX:
+                raise LimitError(f"at most {TOPICS_MAX} topics can be subscribed")
+            # A drop reported earlier stays reported: storage applies drops before writes.
+            self._stores[topic] = self._new_store(topic)
+            self._events.append(TopicSubscribed(topic))
+
+    def unsubscribe(self, topic: str) -> None:
+        """Stop storing and relaying `topic`; its local data is dropped."""
+        store = self._stores.pop(topic, None)
+        if store is not None:
+            self.set_counter_floor(topic, store.counter)
+            self._dropped_topics.add(topic)
+            self._pending_writes.pop(topic, None)
+            self._scheduled.pop(topic, None)
+            self._outstanding.pop(topic, None)
+
+    def peers(self) -> list[PeerInfo]:
+        return sorted(self._peers, key=lambda p: p.node_id)
+
+    def sync_state(self, peer: PeerInfo, topic: str) -> tuple[bool, int]:
+        """(caught up with `peer` on `topic`, updates it has that we may lack)."""
+        store = self._stores.get(topic)
+        if store is None:
+            return True, 0
+        return peer.sync_state(topic, store.knowledge)
+
+    # -- persistence seam ----------------------------------------------------------------
+
+    def take_changes(self) -> Changes:
+        topics = {}
+        for topic, store in self._stores.items():
+            dirty = store.take_dirty()
+            if dirty:
+                topics[topic] = (dirty, store)
+        dropped, self._dropped_topics = self._dropped_topics, set()
+        return Changes(topics, dropped)
+
+    def load_topic(
+        self, topic: str, records: list[Record], knowledge: Knowledge, counter: int
+    ) -> None:
+        """Restore a topic saved by the storage layer (subscribing to it)."""
+        store = self._new_store(topic)
+        store.load(records, knowledge, max(counter, store.counter))
+        self._stores[topic] = store
+
+    def set_counter_floor(self, topic: str, counter: int) -> None:
+        """Never use a counter up to `counter` in `topic` (a topic saved but not loaded)."""
+        self._counter_floor[topic] = max(counter, self._counter_floor.get(topic, 0))
+        store = self._stores.get(topic)
+        if store is not None:
+            store.raise_counter(counter)
+
+    # -- sans-IO interface ---------------------------------------------------------------
+
+    def next_event(self) -> Event | None:
+        return self._events.popleft() if self._events else None
+
+    def get_timer(self) -> float | None:
+        if not self._started:
+            return 0.0
+        times = [self._next_beacon, self._next_expiry]
+        if self._flush_at is not None:
+            times.append(self._flush_at)
+        times.extend(when for when, _, _ in self._scheduled.values())
+        times.extend(p.deadline for p in self._outstanding.values())
+        deadline = self._reassembler.next_deadline()
+        if deadline is not None:
+            times.append(deadline)
+        if self._bulk:
+            times.append(self._bucket.ready_at(len(self._bulk[0].data)))
+        return min(times)
+
+    def handle_timer(self, now: float) -> None:
+        if not self._started:
+            self._started = True
+            self._next_beacon = now + self._rng.uniform(0, 0.1) * self._beacon_interval()
+            self._next_expiry = now + EXPIRY_CHECK
+        if self._flush_at is not None and now >= self._flush_at:
+            self._flush_writes(now)
+        if now >= self._next_beacon:
+            self._send_beacon()
+            interval = self._beacon_interval()
+            jitter = self.config.beacon_jitter
+            self._next_beacon = now + interval * self._rng.uniform(1 - jitter, 1 + jitter)
+        for topic, (when, peer, address) in list(self._scheduled.items()):
+            if when <= now:
+                del self._scheduled[topic]
+                self._send_request(topic, peer, address, now)
+        for topic, pending in list(self._outstanding.items()):
+            if pending.deadline <= now:
+                del self._outstanding[topic]
+                self._events.append(SyncFinished(topic, pending.peer, pending.records, False))
+        nacks, abandoned = self._reassembler.due(now)
+        self._urgent.extend(nacks)
+        if abandoned:
+            self.stats.dropped["reassembly_timeout"] += abandoned
+        if now >= self._next_expiry:
+            self._next_expiry = now + EXPIRY_CHECK
+            for node_id in self._peers.expire(now, self._beacon_interval()):
+                self._events.append(PeerLost(node_id))
+
+    def datagrams_to_send(self, now: float) -> list[tuple[bytes, Address | None]]:
+        out = list(self._urgent)
+        self._urgent.clear()
+        while self._bulk and self._bucket.take(len(self._bulk[0].data), now):
+            item = self._bulk.popleft()
+            self._bulk_bytes -= len(item.data)
+            if item.answer is not None:
+                self._answers[item.answer] -= 1
+                if self._answers[item.answer] <= 0:
+                    del self._answers[item.answer]
+            out.append((item.data, item.dest))
+        for data, _ in out:
+            kind = peek_type(data)
+            self.stats.sent[kind] += 1
+            self.stats.sent_bytes[kind] += len(data)
+        return out
+
+    def receive_datagram(self, data: bytes, addr: Address, now: float) -> None:
+        self.stats.received_bytes += len(data)
+        try:
+            message = decode(data, UDP_MAX)
+        except DecodeError as exc:
+            self.stats.dropped[exc.reason] += 1
+            return
+        self._handle(message, addr, now)
+
+    # -- message handling ----------------------------------------------------------------
+
+    def _handle(self, message: Message, addr: Address, now: float) -> None:
+        if message.sender == self.node_id:
+            self.stats.ignored["own"] += 1
+            return
+        self.stats.received[type(message).__name__.lower()] += 1
+        if isinstance(message, Beacon):
+            self._on_beacon(message, addr, now)
+        elif isinstance(message, Records):
+            self._on_records(message, addr, now)
+        elif isinstance(message, Request):
+            self._on_request(message, addr, now)
+        elif isinstance(message, End):
+            self._on_end(message, now)
+        elif isinstance(message, Fragment):
+            self._on_fragment(message, addr, now)
+        else:
+            self._on_nack(message, addr, now)
+
+    def _on_beacon(self, beacon: Beacon, addr: Address, now: float) -> None:
+        peer, new = self._peers.heard_beacon(beacon, addr, now)
+        if new:
+            self._events.append(PeerJoined(replace(peer, topics=dict(peer.topics))))
+        for digest in beacon.topics:
+            store = self._store_for(digest.topic)
+            if store is None:
+                continue
+            count, hash_ = store.knowledge.digest()
+            # When the peer knows fewer dots it will ask us first; once it has caught up
+            # its count is at least ours and we ask it for whatever we still lack.
+            if hash_ != digest.hash and digest.count >= count:
+                when = now + self._rng.uniform(0, self.config.request_jitter)
+                self._schedule_request(digest.topic, peer.node_id, peer.address, when)
+
+    def _on_records(self, message: Records, addr: Address, now: float) -> None:
+        store = self._store_for(message.topic)
+        if store is None:
+            self.stats.ignored["not_subscribed"] += 1
+            return
+        self._peers.heard(message.sender, now)
+        changed: dict[str, None] = {}
+        for record in message.records:
+            if store.apply(record):
+                changed[record.key] = None
+        for key in changed:
+            self._events.append(KeyChanged(message.topic, key, store.get(key), False))
+        if message.req_id == 0:
+            origins = {record.dot.node for record in message.records}
+            if any(store.knowledge.has_gaps(origin) for origin in origins):
+                jitter = self._rng.uniform(0, self.config.request_jitter)
+                when = now + self.config.gap_delay + jitter
+                self._schedule_request(message.topic, message.sender, addr, when)
+            return
+        pending = self._outstanding.get(message.topic)
+        if pending is not None and pending.req_id == message.req_id:
+            pending.received.add(message.seq)
+            pending.records += len(message.records)
+            pending.deadline = now + self.config.request_timeout
+            self._check_answer(message.topic)
+
+    def _on_request(self, request: Request, addr: Address, now: float) -> None:
+        store = self._stores.get(request.topic)
+        if store is None:
+            self.stats.ignored["not_subscribed"] += 1
+            return
+        answer = (addr, request.topic)
+        if answer in self._answers:
+            self.stats.refused["answer_in_progress"] += 1
+            return
+        if self._bulk_bytes > self.config.max_answer_queue:
+            self.stats.refused["queue_full"] += 1
+            return
+        missing = store.missing_for(request.knowledge)
+        messages = encode_records(
+            self.node_id, request.topic, request.req_id, 0, missing, self.config.max_datagram
+        )
+        end = End(self.node_id, request.topic, request.req_id, len(messages), store.knowledge)
+        messages.append(encode_end(end))
+        for data in messages:
+            self._queue_bulk(data, addr, answer, now)
+
+    def _on_end(self, end: End, now: float) -> None:
+        pending = self._outstanding.get(end.topic)
+        if pending is None or pending.req_id != end.req_id:
+            self.stats.ignored["late_answer"] += 1
+            return
+        pending.end = end
+        pending.deadline = now + self.config.request_timeout
+        self._check_answer(end.topic)
+
+    def _check_answer(self, topic: str) -> None:
+        """Once every batch of an answer is in, learn the responder's knowledge.
+
+        Every dot it knows is then either in a record we hold, or superseded by one, so it
+        is safe to add them all (this is how superseded dots are learned without resending
+        the versions they name)."""
+        pending = self._outstanding[topic]
+        end = pending.end
+        if end is None or any(seq not in pending.received for seq in range(end.batches)):
+            return
+        del self._outstanding[topic]
+        self._stores[topic].merge_knowledge(end.knowledge)
+        self._events.append(SyncFinished(topic, pending.peer, pending.records, True))
+
+    def _on_fragment(self, fragment: Fragment, addr: Address, now: float) -> None:
+        data, outcome = self._reassembler.add(fragment, addr, now)
+        if data is None:
+            if outcome not in ("stored", "duplicate"):
+                self.stats.dropped[f"fragment_{outcome}"] += 1
+            return
+        try:
+            inner = decode(data, self.config.max_message)
+        except DecodeError as exc:
+            self.stats.dropped[exc.reason] += 1
+            return
+        if isinstance(inner, Fragment) or inner.sender != fragment.sender:
+            self.stats.dropped["invalid"] += 1
+            return
+        self._handle(inner, addr, now)
+
+    def _on_nack(self, nack: Nack, addr: Address, now: float) -> None:
+        datagrams = self._fragmenter.resend(nack, now)
+        if not datagrams:
+            self.stats.ignored["nack_expired"] += 1
+        for data in datagrams:
+            self._bulk.append(_Queued(data, addr, None))
+            self._bulk_bytes += len(data)
+
+    # -- sending -------------------------------------------------------------------------
+
+    def _written(self, record: Record, now: float) -> None:
+        entry = self.get(record.topic, record.key)
+        self._events.append(KeyChanged(record.topic, record.key, entry, True))
+        self._pending_writes.setdefault(record.topic, []).append(record)
+        if self._flush_at is None:
+            self._flush_at = now + self.config.batch_delay
+
+    def _flush_writes(self, now: float) -> None:
+        self._flush_at = None
+        pending, self._pending_writes = self._pending_writes, {}
+        for topic, records in pending.items():
+            batches = encode_records(self.node_id, topic, 0, 0, records, self.config.max_datagram)
+            for data in batches:
+                if len(data) <= self.config.max_datagram:
+                    self._urgent.append((data, None))
+                else:
+                    self._queue_bulk(data, None, None, now)
+
+    def _send_beacon(self) -> None:
+        """Multicast the beacon, split by topic into parts that each fit one datagram."""
+        digests = []
+        for topic, store in sorted(self._stores.items()):
+            count, hash_ = store.knowledge.digest()
+            digests.append(TopicDigest(topic, count, hash_))
+        interval_ms = round(self._beacon_interval() * 1000)
+
+        def beacon(part: int, parts: int, topics: list[TopicDigest]) -> bytes:
+            config = self.config
+            return encode_beacon(
+                Beacon(
+                    self.node_id,
+                    config.name,
+                    config.role,
+                    config.jaus_id,
+                    config.address,
+                    interval_ms,
+                    part,
+                    parts,
+                    tuple(topics),
+                )
+            )
+
+        # Part numbers take at most 2 bytes more than in this first sizing pass.
+        room = self.config.max_datagram - len(beacon(0, 1, [])) - 4
+        chunks: list[list[TopicDigest]] = [[]]
+        used = 0
+        for digest in digests:
+            size = len(packb([digest.topic, digest.count, digest.hash]))
+            if chunks[-1] and used + size > room:
+                chunks.append([])
+                used = 0
+            chunks[-1].append(digest)
+            used += size
+        for index, chunk in enumerate(chunks):
+            self._urgent.append((beacon(index, len(chunks), chunk), None))
+
+    def _beacon_interval(self) -> float:
+        team = len(self._peers) + 1
+        interval = self.config.beacon_interval * max(1.0, team / self.config.beacon_team_scale)
+        return min(interval, BEACON_INTERVAL_MAX)
+
+    def _schedule_request(self, topic: str, peer: str, address: Address, when: float) -> None:
+        if topic in self._outstanding or topic in self._scheduled:
+            return
+        earliest = self._last_request.get(topic, float("-inf")) + self.config.request_min_interval
+        self._scheduled[topic] = (max(when, earliest), peer, address)
+
+    def _send_request(self, topic: str, peer: str, address: Address, now: float) -> None:
+        store = self._stores.get(topic)
+        if store is None:
+            return
+        info = self._peers.get(peer)
+        if info is not None:
+            digest = info.topics.get(topic)
+            if digest is not None and digest.hash == store.knowledge.digest()[1]:
+                return  # caught up meanwhile
+            address = info.address
+        req_id = self._next_req_id
+        self._next_req_id += 1
+        data = encode_request(Request(self.node_id, topic, req_id, store.knowledge))
+        if len(data) <= self.config.max_datagram:
+            self._urgent.append((data, address))
+        else:
+            self._urgent.extend((d, address) for d in self._fragmenter.split(data, now))
+        self._outstanding[topic] = _Pending(req_id, peer, now + self.config.request_timeout)
+        self._last_request[topic] = now
+
+    def _queue_bulk(
+        self, data: bytes, dest: Address | None, answer: tuple[Address, str] | None, now: float
+    ) -> None:
+        pieces = (
+            [data] if len(data) <= self.config.max_datagram else self._fragmenter.split(data, now)
+        )
+        for piece in pieces:
+            self._bulk.append(_Queued(piece, dest, answer))
+            self._bulk_bytes += len(piece)
+            if answer is not None:
+                self._answers[answer] += 1
+
+    # -- stores --------------------------------------------------------------------------
+
+    def _new_store(self, topic: str) -> TopicStore:
+        store = TopicStore(
+            topic,
+            self.node_id,
+            winner_only=topic in self.config.winner_only,
+            max_value_bytes=self.config.max_value_bytes,
+            value_size=value_size,
+        )
+        store.raise_counter(self._counter_floor.get(topic, 0))
+        return store
+
+    def _store_for(self, topic: str) -> TopicStore | None:
+        """The store for a topic seen on the network (created when subscribing to all)."""
+        store = self._stores.get(topic)
+        if store is None and self.config.subscribe_all:
+            self.subscribe(topic)
+            store = self._stores[topic]
+        return store
+
+    def _local_store(self, topic: str) -> TopicStore:
+        store = self._stores.get(topic)
+        if store is None:
+            if not self.config.subscribe_all:
+                raise NotSubscribedError(
+                    f"topic {topic!r} is not subscribed by {self.node_id}; subscribed: "
+                    + (", ".join(sorted(self._stores)) or "none")
+                )
+            self.subscribe(topic)
+            store = self._stores[topic]
+        return store

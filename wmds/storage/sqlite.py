@@ -1,0 +1,566 @@
+"""`SqliteStorage`: one node's replicated state in one SQLite file (WAL), and the glue to use it.
+
+The file holds the node id, and per topic the records held (every version: siblings and
+tombstones), the knowledge and the last counter this node used. `save(changes)` writes what
+`Replica.take_changes()` reports in one transaction; `load_into(replica)` restores it, so a
+replica reopened from its file has exactly the state it had when its last save returned.
+
+Rules this module keeps:
+
+- **A counter is never reused.** The counter row is written in the same transaction as the
+  records that use it; counter rows are never lowered (an upsert keeps the maximum) and are kept
+  when a topic is dropped, so re-subscribing later cannot restart at 1. On load the counter is
+  the maximum of the stored counter, the highest own counter in the records and in the
+  knowledge, so even an inconsistent file cannot make the node reuse one.
+- **A save that returned is on disk** with the default ``synchronous="FULL"`` (the WAL is
+  fsynced at every commit); ``"NORMAL"`` survives process crashes but may lose the last
+  commits on power loss. A save that failed raises `StorageError` and keeps its changes: the
+  next `save` (or `close`) writes them too, so nothing reported by `take_changes` is lost.
+- **One node per file.** The node id is claimed on first use; opening the file for another
+  node id raises. By default the file is locked for as long as it is open
+  (``locking_mode=EXCLUSIVE``), so a second process cannot write the same node's counters.
+- **Topics the replica does not subscribe to are not loaded, and their rows are left alone**
+  (see `skipped_topics`, and `load_topic` to load one later). If the replica then creates a
+  fresh store for such a topic (e.g. `Replica.subscribe`), the first save of that store
+  replaces the topic's rows with the store's state: the file never mixes two stores of a topic.
+  The same holds for any store `save` has not loaded or saved before.
+
+Schema (version 1): ``meta(name, value)`` holds ``format='wmds'``, ``schema`` and ``node_id``;
+``counters(topic, counter)``; ``records(topic, origin, counter, key, value, context)`` keyed by
+the dot, indexed by ``(topic, key)``; ``knowledge(topic, origin, base, exceptions)``.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import replace
+from pathlib import Path
+from types import TracebackType
+from typing import Literal
+
+from wmds.core.config import ReplicaConfig
+from wmds.core.errors import ValidationError
+from wmds.core.ids import check_node_id
+from wmds.core.knowledge import Knowledge
+from wmds.core.record import Record
+from wmds.core.replica import Changes, Replica
+from wmds.core.store import Dirty, TopicStore
+from wmds.storage.errors import StorageError
+from wmds.storage.rows import (
+    KnowledgeRow,
+    RowError,
+    knowledge_from_rows,
+    knowledge_rows,
+    record_from_row,
+    record_row,
+)
+
+SCHEMA_VERSION = 1
+FORMAT = "wmds"
+APPLICATION_ID = 0x574D4453  # "WMDS", in the SQLite header: `file` and tools can tell it is ours
+
+Synchronous = Literal["FULL", "NORMAL"]
+
+_TABLES = ("meta", "counters", "records", "knowledge")
+_SCHEMA = (
+    "CREATE TABLE meta (name TEXT PRIMARY KEY, value NOT NULL)",
+    "CREATE TABLE counters (topic TEXT PRIMARY KEY, counter INTEGER NOT NULL)",
+    "CREATE TABLE records ("
+    " topic TEXT NOT NULL, origin TEXT NOT NULL, counter INTEGER NOT NULL, key TEXT NOT NULL,"
+    " value BLOB, context BLOB NOT NULL, PRIMARY KEY (topic, origin, counter))",
+    "CREATE INDEX records_by_key ON records (topic, key)",
+    "CREATE TABLE knowledge ("
+    " topic TEXT NOT NULL, origin TEXT NOT NULL, base INTEGER NOT NULL, exceptions BLOB,"
+    " PRIMARY KEY (topic, origin))",
+)
+
+_INSERT_RECORD = "INSERT OR REPLACE INTO records VALUES (?, ?, ?, ?, ?, ?)"
+_DELETE_RECORD = "DELETE FROM records WHERE topic = ? AND origin = ? AND counter = ?"
+_UPSERT_KNOWLEDGE = "INSERT OR REPLACE INTO knowledge VALUES (?, ?, ?, ?)"
+_DELETE_KNOWLEDGE = "DELETE FROM knowledge WHERE topic = ? AND origin = ?"
+_UPSERT_COUNTER = (
+    "INSERT INTO counters VALUES (?, ?)"
+    " ON CONFLICT (topic) DO UPDATE SET counter = max(counter, excluded.counter)"
+)
+
+
+class SqliteStorage:
+    """The SQLite file of one node. Use as a context manager, or call `close()`."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        node_id: str | None = None,
+        synchronous: Synchronous = "FULL",
+        exclusive: bool = True,
+        timeout: float = 1.0,
+    ) -> None:
+        """Open (creating if needed) the store at `path`.
+
+        `node_id`, when given, is claimed as by `claim_node_id`. `exclusive` keeps the file
+        locked while open; `timeout` is how long to wait for a lock held elsewhere.
+        """
+        if synchronous not in ("FULL", "NORMAL"):
+            raise ValueError(f"synchronous must be 'FULL' or 'NORMAL', not {synchronous!r}")
+        self.path = Path(path)
+        self.synchronous: Synchronous = synchronous
+        self.skipped_topics: set[str] = set()
+        """Stored topics `load_into` left alone because the replica does not subscribe them."""
+        self._node_id: str | None = None
+        self._stores: dict[str, TopicStore] = {}  # the store object whose state each topic holds
+        self._knowledge: dict[str, dict[str, KnowledgeRow]] = {}  # knowledge rows as on disk
+        self._pending: Changes | None = None  # changes of a failed save, written by the next one
+        self._conn: sqlite3.Connection | None = None
+        with self._errors("opening"):
+            conn = sqlite3.connect(self.path, timeout=timeout, isolation_level=None)
+        self._conn = conn
+        try:
+            with self._errors("opening"):
+                if exclusive:
+                    conn.execute("PRAGMA locking_mode = EXCLUSIVE")
+                self._check_format()
+                mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+                if str(mode).lower() != "wal":
+                    raise StorageError(f"{self.path}: cannot use write-ahead logging (got {mode})")
+                conn.execute(f"PRAGMA synchronous = {synchronous}")
+                self._init_schema()
+            if node_id is not None:
+                self.claim_node_id(node_id)
+        except BaseException:
+            self._conn = None
+            conn.close()
+            raise
+
+    # -- identity ------------------------------------------------------------------------
+
+    @property
+    def node_id(self) -> str | None:
+        """The node this file belongs to; None for a file no node has claimed yet."""
+        return self._node_id
+
+    def claim_node_id(self, node_id: str) -> None:
+        """Record `node_id` as this file's owner; raise if another node owns it."""
+        check_node_id(node_id)
+        if self._node_id == node_id:
+            return
+        if self._node_id is not None:
+            raise StorageError(
+                f"{self.path} holds the data of node {self._node_id!r}, not {node_id!r}:"
+                f" a data directory belongs to one node; give {node_id!r} its own"
+            )
+        conn = self._open_conn()
+        with self._errors("claiming the node id"), self._transaction(conn):
+            conn.execute("INSERT INTO meta VALUES ('node_id', ?)", (node_id,))
+        self._node_id = node_id
+
+    # -- loading -------------------------------------------------------------------------
+
+    def topics(self) -> list[str]:
+        """Every topic the file holds rows of (records, knowledge or a counter)."""
+        conn = self._open_conn()
+        with self._errors("reading"):
+            rows = conn.execute(
+                "SELECT topic FROM counters UNION SELECT topic FROM knowledge"
+                " UNION SELECT topic FROM records ORDER BY 1"
+            ).fetchall()
+        return [topic for (topic,) in rows]
+
+    def load_into(self, replica: Replica) -> list[str]:
+        """Restore every stored topic `replica.config` subscribes to; return those topics.
+
+        The replica must be fresh (nothing held in the topics loaded). Stored topics it does
+        not subscribe to are not loaded and their rows are kept (see `skipped_topics`). The
+        file is claimed for the replica's node id if no node owns it yet.
+        """
+        self.claim_node_id(replica.node_id)
+        loaded = []
+        self.skipped_topics = set()
+        for topic in self.topics():
+            if replica.config.subscribes(topic):
+                self.load_topic(replica, topic)
+                loaded.append(topic)
+            else:
+                self.skipped_topics.add(topic)
+                replica.set_counter_floor(topic, self._stored_counter(topic))
+        return loaded
+
+    def _stored_counter(self, topic: str) -> int:
+        conn = self._open_conn()
+        with self._errors(f"reading the counter of topic {topic!r}"):
+            row = conn.execute("SELECT counter FROM counters WHERE topic = ?", (topic,)).fetchone()
+        return row[0] if row is not None and type(row[0]) is int else 0
+
+    def next_incarnation(self) -> int:
+        """How many times the file was opened for a replica before; counts this opening.
+
+        A replica started with it as `ReplicaConfig.incarnation` never repeats the message
+        and request ids of its earlier runs.
+        """
+        conn = self._open_conn()
+        with self._errors("counting the opening"), self._transaction(conn):
+            row = conn.execute("SELECT value FROM meta WHERE name = 'incarnation'").fetchone()
+            incarnation = row[0] if row is not None and type(row[0]) is int else 0
+            conn.execute(
+                "INSERT OR REPLACE INTO meta VALUES ('incarnation', ?)", (incarnation + 1,)
+            )
+        return incarnation
+
+    def load_topic(self, replica: Replica, topic: str) -> None:
+        """Restore one stored topic into `replica` (subscribing it), e.g. when it subscribes
+        to a topic at run time that `load_into` skipped."""
+        self.claim_node_id(replica.node_id)
+        if topic in replica.topics:
+            store = replica.store(topic)
+            if len(store) or store.counter or store.knowledge.count():
+                raise StorageError(
+                    f"{self.path}: cannot load topic {topic!r} into a replica that already holds"
+                    " data in it (load before writing)"
+                )
+        records, knowledge, counter, rows = self._read_topic(topic, replica.node_id)
+        replica.load_topic(topic, records, knowledge, counter)
+        self._stores[topic] = replica.store(topic)
+        self._knowledge[topic] = rows
+        self.skipped_topics.discard(topic)
+
+    def _read_topic(
+        self, topic: str, node_id: str
+    ) -> tuple[list[Record], Knowledge, int, dict[str, KnowledgeRow]]:
+        conn = self._open_conn()
+        with self._errors(f"loading topic {topic!r}"), self._transaction(conn, "BEGIN"):
+            records = []
+            for rowid, *row in conn.execute(
+                "SELECT rowid, origin, counter, key, value, context FROM records WHERE topic = ?",
+                (topic,),
+            ):
+                try:
+                    records.append(record_from_row(topic, *row))
+                except RowError as exc:
+                    raise self._corrupt(f"record row {rowid} of topic {topic!r}", exc) from None
+            stored = conn.execute(
+                "SELECT origin, base, exceptions FROM knowledge WHERE topic = ?", (topic,)
+            ).fetchall()
+            try:
+                knowledge = knowledge_from_rows(stored)
+            except RowError as exc:
+                raise self._corrupt(f"knowledge of topic {topic!r}", exc) from None
+            row = conn.execute("SELECT counter FROM counters WHERE topic = ?", (topic,)).fetchone()
+        counter = row[0] if row is not None else 0
+        if type(counter) is not int or counter < 0:
+            raise self._corrupt(f"counter of topic {topic!r}", ValueError(repr(counter)))
+        for record in records:
+            knowledge.add(record.dot)  # holding a record means knowing its dot
+        # Never below a counter the file shows we used, whatever row is stale.
+        counter = max(counter, knowledge.max_counter(node_id))
+        disk_rows = {origin: (base, blob) for origin, base, blob in stored}
+        return records, knowledge, counter, disk_rows
+
+    # -- saving --------------------------------------------------------------------------
+
+    def save(self, changes: Changes) -> None:
+        """Write `changes` (from `Replica.take_changes()`) in one transaction.
+
+        On failure nothing is written, `StorageError` is raised and the changes are kept:
+        the next `save` writes them together with its own. Stores of another node than the
+        file's are refused; an unclaimed file is claimed for theirs.
+        """
+        conn = self._open_conn()
+        if self._pending is not None:
+            changes = _merge(self._pending, changes)
+        if not changes:
+            return
+        for node_id in {store.node_id for _, store in changes.topics.values()}:
+            self.claim_node_id(node_id)  # raises for another node's stores
+        stores = dict(self._stores)
+        knowledge = dict(self._knowledge)
+        try:
+            with self._errors("saving"), self._transaction(conn):
+                for topic in sorted(changes.dropped_topics):
+                    # The counter row stays: a counter used once is never used again.
+                    conn.execute("DELETE FROM records WHERE topic = ?", (topic,))
+                    conn.execute("DELETE FROM knowledge WHERE topic = ?", (topic,))
+                    stores.pop(topic, None)
+                    knowledge.pop(topic, None)
+                for topic, (dirty, store) in changes.topics.items():
+                    if stores.get(topic) is not store:
+                        knowledge[topic] = self._replace_topic(conn, topic, store)
+                        stores[topic] = store
+                    else:
+                        rows = self._save_dirty(conn, topic, dirty, store, knowledge.get(topic))
+                        if rows is not None:
+                            knowledge[topic] = rows
+        except BaseException:
+            self._pending = changes
+            raise
+        self._pending = None
+        self._stores = stores
+        self._knowledge = knowledge
+        self.skipped_topics -= changes.topics.keys() | changes.dropped_topics
+
+    def _save_dirty(
+        self,
+        conn: sqlite3.Connection,
+        topic: str,
+        dirty: Dirty,
+        store: TopicStore,
+        disk: dict[str, KnowledgeRow] | None,
+    ) -> dict[str, KnowledgeRow] | None:
+        """Write one topic's changes; return its knowledge rows when they were rewritten."""
+        if dirty.removed:
+            conn.executemany(
+                _DELETE_RECORD, [(topic, dot.node, dot.counter) for dot in dirty.removed]
+            )
+        if dirty.added:
+            conn.executemany(_INSERT_RECORD, [record_row(r) for r in dirty.added.values()])
+        if dirty.counter:
+            conn.execute(_UPSERT_COUNTER, (topic, store.counter))
+        if dirty.knowledge or disk is None:
+            return self._write_knowledge(conn, topic, store.knowledge, disk)
+        return None
+
+    def _replace_topic(
+        self, conn: sqlite3.Connection, topic: str, store: TopicStore
+    ) -> dict[str, KnowledgeRow]:
+        """Make the topic's rows hold exactly `store`'s state (a store not seen before)."""
+        conn.execute("DELETE FROM records WHERE topic = ?", (topic,))
+        conn.executemany(_INSERT_RECORD, [record_row(r) for r in store.records()])
+        conn.execute(_UPSERT_COUNTER, (topic, store.counter))
+        return self._write_knowledge(conn, topic, store.knowledge, None)
+
+    @staticmethod
+    def _write_knowledge(
+        conn: sqlite3.Connection,
+        topic: str,
+        knowledge: Knowledge,
+        disk: dict[str, KnowledgeRow] | None,
+    ) -> dict[str, KnowledgeRow]:
+        """Write the rows that differ from `disk` (all of them, when `disk` is unknown)."""
+        rows = knowledge_rows(knowledge)
+        if disk is None:
+            conn.execute("DELETE FROM knowledge WHERE topic = ?", (topic,))
+            disk = {}
+        changed = [(topic, o, *row) for o, row in rows.items() if disk.get(o) != row]
+        if changed:
+            conn.executemany(_UPSERT_KNOWLEDGE, changed)
+        gone = [(topic, o) for o in disk if o not in rows]
+        if gone:
+            conn.executemany(_DELETE_KNOWLEDGE, gone)
+        return rows
+
+    def holds_other_store(self, topic: str, store: TopicStore) -> bool:
+        """True when the file holds the state of another store object of `topic` (the one
+        loaded or saved last): saving `store` will replace the topic's rows."""
+        known = self._stores.get(topic)
+        return known is not None and known is not store
+
+    # -- maintenance ---------------------------------------------------------------------
+
+    def check(self) -> None:
+        """Run SQLite's integrity check; raise `StorageError` listing what it found."""
+        conn = self._open_conn()
+        with self._errors("checking"):
+            problems = [row[0] for row in conn.execute("PRAGMA integrity_check")]
+        if problems != ["ok"]:
+            raise StorageError(f"{self.path} is corrupt: " + "; ".join(problems[:5]))
+
+    @property
+    def closed(self) -> bool:
+        return self._conn is None
+
+    @property
+    def has_pending(self) -> bool:
+        """True when a failed save left changes that the next `save` or `close` writes."""
+        return self._pending is not None
+
+    def close(self) -> None:
+        """Write the changes of a failed save if any, then close the file."""
+        conn = self._conn
+        if conn is None:
+            return
+        try:
+            if self._pending is not None:
+                self.save(Changes({}, set()))
+        finally:
+            self._conn = None
+            conn.close()
+
+    def __enter__(self) -> SqliteStorage:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self.closed else f"node {self._node_id!r}"
+        return f"SqliteStorage({str(self.path)!r}, {state})"
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _open_conn(self) -> sqlite3.Connection:
+        if self._conn is None:
+            raise StorageError(f"{self.path} is closed")
+        return self._conn
+
+    def _check_format(self) -> None:
+        """Tell a new file from ours; refuse anything else, before changing the file."""
+        conn = self._open_conn()
+        tables = {
+            name for (name,) in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
+        }
+        app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+        if not tables and app_id in (0, APPLICATION_ID):
+            return  # a new (or empty) file: `_init_schema` creates the tables
+        if app_id != APPLICATION_ID or "meta" not in tables:
+            raise StorageError(
+                f"{self.path} is an SQLite database but not a WMDS store; "
+                "point the node at its own data file"
+            )
+        meta = dict(conn.execute("SELECT name, value FROM meta").fetchall())
+        schema = meta.get("schema")
+        if meta.get("format") != FORMAT or type(schema) is not int:
+            raise StorageError(f"{self.path} is not a WMDS store (its meta table is not ours)")
+        if schema > SCHEMA_VERSION:
+            raise StorageError(
+                f"{self.path} has schema version {schema}, written by a newer WMDS; this"
+                f" version reads schema {SCHEMA_VERSION}: upgrade WMDS to open it"
+            )
+        if schema < 1:
+            raise StorageError(f"{self.path} has an unknown schema version {schema}")
+        missing = [table for table in _TABLES if table not in tables]
+        if missing:
+            raise StorageError(f"{self.path} is corrupt: table(s) {', '.join(missing)} missing")
+        node_id = meta.get("node_id")
+        if node_id is not None:
+            try:
+                self._node_id = check_node_id(node_id)
+            except ValidationError as exc:
+                raise StorageError(f"{self.path} is corrupt: stored {exc}") from None
+
+    def _init_schema(self) -> None:
+        conn = self._open_conn()
+        with self._transaction(conn):
+            if conn.execute("SELECT count(*) FROM sqlite_master WHERE type='table'").fetchone()[0]:
+                return  # ours, checked by `_check_format`
+            for statement in _SCHEMA:
+                conn.execute(statement)
+            conn.executemany(
+                "INSERT INTO meta VALUES (?, ?)", [("format", FORMAT), ("schema", SCHEMA_VERSION)]
+            )
+            conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+
+    @contextmanager
+    def _transaction(
+        self, conn: sqlite3.Connection, begin: str = "BEGIN IMMEDIATE"
+    ) -> Iterator[None]:
+        conn.execute(begin)
+        try:
+            yield
+        except BaseException:
+            if conn.in_transaction:
+                # The original error says more; SQLite rolls back on close anyway.
+                with suppress(sqlite3.Error):
+                    conn.execute("ROLLBACK")
+            raise
+        conn.execute("COMMIT")
+
+    @contextmanager
+    def _errors(self, action: str) -> Iterator[None]:
+        """Turn sqlite3's errors into a `StorageError` that names the file."""
+        try:
+            yield
+        except sqlite3.Error as exc:
+            raise self._storage_error(action, exc) from exc
+
+    def _storage_error(self, action: str, exc: sqlite3.Error) -> StorageError:
+        text = str(exc)
+        if "file is not a database" in text:
+            return StorageError(f"{self.path} is not a WMDS store (not an SQLite database)")
+        if "malformed" in text or "corrupt" in text:
+            return StorageError(f"{self.path} is corrupt ({text}); restore it from a copy")
+        if "locked" in text or "busy" in text:
+            return StorageError(
+                f"{self.path} is in use by another process (a data file belongs to one running"
+                " node)"
+            )
+        return StorageError(f"{self.path}: {action} failed: {text}")
+
+    def _corrupt(self, what: str, exc: Exception) -> StorageError:
+        return StorageError(f"{self.path} is corrupt: {what}: {exc}")
+
+
+def _merge(old: Changes, new: Changes) -> Changes:
+    """The changes of a failed save followed by newer ones, as one set of changes."""
+    topics: dict[str, tuple[Dirty, TopicStore]] = {
+        topic: item for topic, item in old.topics.items() if topic not in new.dropped_topics
+    }
+    for topic, (dirty, store) in new.topics.items():
+        previous = topics.get(topic)
+        if previous is not None and previous[1] is store:
+            topics[topic] = (_merge_dirty(previous[0], dirty), store)
+        else:
+            topics[topic] = (dirty, store)
+    return Changes(topics, old.dropped_topics | new.dropped_topics)
+
+
+def _merge_dirty(old: Dirty, new: Dirty) -> Dirty:
+    added = {dot: r for dot, r in old.added.items() if dot not in new.removed}
+    added.update(new.added)
+    removed = (old.removed | new.removed) - added.keys()
+    return Dirty(added, removed, old.knowledge or new.knowledge, old.counter or new.counter)
+
+
+# -- glue ------------------------------------------------------------------------------------
+
+
+def open_replica(
+    path: str | os.PathLike[str],
+    config: ReplicaConfig,
+    *,
+    synchronous: Synchronous = "FULL",
+    exclusive: bool = True,
+    timeout: float = 1.0,
+) -> tuple[Replica, SqliteStorage]:
+    """Open the file at `path` for `config.node_id` and return a replica restored from it.
+
+    The options are those of `SqliteStorage`; the caller closes the storage when done.
+    """
+    storage = SqliteStorage(
+        path,
+        node_id=config.node_id,
+        synchronous=synchronous,
+        exclusive=exclusive,
+        timeout=timeout,
+    )
+    try:
+        replica = Replica(replace(config, incarnation=storage.next_incarnation() % 2**30))
+        storage.load_into(replica)
+    except BaseException:
+        storage.close()
+        raise
+    return replica, storage
+
+
+def persist(replica: Replica, storage: SqliteStorage) -> bool:
+    """Save what changed in `replica` since the last call; True when something was written.
+
+    Also saves a topic whose store the replica replaced without reporting it (unsubscribed
+    and subscribed again between two calls: `take_changes` then names neither the drop nor
+    the new, still clean, store), so the old rows cannot come back on the next load.
+    """
+    changes = replica.take_changes()
+    for topic in replica.topics:
+        store = replica.store(topic)
+        if topic not in changes.topics and storage.holds_other_store(topic, store):
+            changes.topics[topic] = (Dirty(), store)
+    if not changes and not storage.has_pending:
+        return False
+    storage.save(changes)
+    return True
