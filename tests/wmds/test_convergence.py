@@ -176,3 +176,21 @@ def test_partial_subscriber_neither_stores_nor_relays_other_topics() -> None:
     converge(net, replicas, history, timeout=20.0)
     assert replicas[2].topics == [SHARED]
     assert replicas[2].stats.ignored["not_subscribed"] >= 1
+
+
+@given(writes=st.integers(1, 20), seed=st.integers(0, 1000))
+def test_two_sides_that_wrote_as_much_as_each_other_still_exchange(writes: int, seed: int) -> None:
+    """Equal dot counts with different knowledge: both sides must ask, or neither would."""
+    net = SimNetwork(seed=seed, link=LinkProfile(delay=0.002))
+    replicas = make_replicas(2, partial=False)
+    for replica in replicas:
+        net.add(replica)
+    history = History()
+    net.run_for(2.0)
+    net.partition([["n0"], ["n1"]])
+    for replica in replicas:
+        for i in range(writes):
+            history.add(replica.put(SHARED, f"/{replica.node_id}/{i}", {"i": i}, net.now))
+    net.run_for(2.0)
+    net.heal()
+    converge(net, replicas, history, timeout=30.0)

@@ -348,3 +348,30 @@ def test_truncated_and_corrupted_real_datagrams_never_raise() -> None:
             flipped[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
             victim.receive_datagram(bytes(flipped), ("x", 1), 1.0)
     assert sum(victim.stats.dropped.values()) > 0
+
+
+def test_a_value_at_the_default_limit_crosses_a_lossy_link() -> None:
+    net, (a, b) = team("a", "b", link=LinkProfile(loss=0.05, delay=0.003))
+    net.run_for(2.0)
+    limit = a.config.max_value_bytes
+    assert limit >= 4 * 1024 * 1024
+    blob = random.Random(4).randbytes(limit - 32)
+    a.put(T, "/snapshots/big", {"jpeg": blob}, net.now)
+    assert net.run_until_true(lambda: b.get(T, "/snapshots/big") is not None, 120.0)
+    entry = b.get(T, "/snapshots/big")
+    assert entry is not None and entry.value == {"jpeg": blob}
+
+
+def test_a_gap_in_live_updates_is_repaired_before_the_next_beacon() -> None:
+    net, (a, b) = team("a", "b", beacon_interval=10.0)
+    net.run_for(12.0)  # both have beaconed; the next beacons are ~10 s away
+    net.set_link("a", "b", LinkProfile(loss=1.0))
+    a.put(T, "/lost", {"v": 1}, net.now)
+    net.kick("a")
+    net.run_for(0.1)
+    net.clear_links()
+    a.put(T, "/next", {"v": 2}, net.now)  # arrives, and shows b that a:1 is missing
+    net.kick("a")
+    net.run_for(0.05)
+    assert b.get(T, "/next") is not None and b.get(T, "/lost") is None
+    assert net.run_until_true(lambda: b.get(T, "/lost") is not None, 1.0)

@@ -7,7 +7,7 @@ Every datagram is a msgpack array ``[version, type, sender, ...]``. `decode` rai
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import msgpack
@@ -99,17 +99,19 @@ def encode_beacon(beacon: Beacon) -> bytes:
     )
 
 
+def to_runs(ascending: Iterable[int]) -> list[int]:
+    """Ascending integers as inclusive runs [first, last, first, last, ...]."""
+    runs: list[int] = []
+    for value in ascending:
+        if runs and value == runs[-1] + 1:
+            runs[-1] = value
+        else:
+            runs.extend((value, value))
+    return runs
+
+
 def encode_knowledge(knowledge: Knowledge) -> list[Any]:
-    out: list[Any] = []
-    for node, base, exceptions in knowledge.entries():
-        runs: list[int] = []
-        for counter in exceptions:
-            if runs and counter == runs[-1] + 1:
-                runs[-1] = counter
-            else:
-                runs.extend((counter, counter))
-        out.append([node, base, runs])
-    return out
+    return [[node, base, to_runs(exceptions)] for node, base, exceptions in knowledge.entries()]
 
 
 def encode_request(request: Request) -> bytes:
@@ -154,12 +156,7 @@ def encode_fragment(fragment: Fragment) -> bytes:
 
 
 def encode_nack(nack: Nack) -> bytes:
-    runs: list[int] = []
-    for index in sorted(set(nack.missing)):
-        if runs and index == runs[-1] + 1:
-            runs[-1] = index
-        else:
-            runs.extend((index, index))
+    runs = to_runs(sorted(set(nack.missing)))
     return packb([VERSION, T_NACK, nack.sender, nack.msg_id, runs])
 
 

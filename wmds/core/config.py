@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from wmds.core.codec import TEXT_MAX
 from wmds.core.errors import ValidationError
@@ -48,8 +48,6 @@ class ReplicaConfig:
     # How many times this node's data has been opened before (the storage layer counts):
     # message and request ids start from it, so a restarted node never repeats its old ids.
     incarnation: int = 0
-
-    extra: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_node_id(self.node_id)

@@ -165,10 +165,12 @@ class Replica:
         return record
 
     def get(self, topic: str, key: str) -> Entry | None:
-        return self._local_store(topic).get(key)
+        store = self._read_store(topic)
+        return store.get(key) if store is not None else None
 
     def keys(self, topic: str, prefix: str = "/") -> list[str]:
-        return self._local_store(topic).keys(prefix)
+        store = self._read_store(topic)
+        return store.keys(prefix) if store is not None else []
 
     def store(self, topic: str) -> TopicStore:
         return self._local_store(topic)
@@ -558,14 +560,25 @@ class Replica:
             store = self._stores[topic]
         return store
 
+    def _read_store(self, topic: str) -> TopicStore | None:
+        """The store to read; None for a topic not seen yet when subscribing to all."""
+        store = self._stores.get(topic)
+        if store is None and not self.config.subscribe_all:
+            raise self._not_subscribed(topic)
+        return store
+
     def _local_store(self, topic: str) -> TopicStore:
+        """The store to write (created when subscribing to all)."""
         store = self._stores.get(topic)
         if store is None:
             if not self.config.subscribe_all:
-                raise NotSubscribedError(
-                    f"topic {topic!r} is not subscribed by {self.node_id}; subscribed: "
-                    + (", ".join(sorted(self._stores)) or "none")
-                )
+                raise self._not_subscribed(topic)
             self.subscribe(topic)
             store = self._stores[topic]
         return store
+
+    def _not_subscribed(self, topic: str) -> NotSubscribedError:
+        subscribed = ", ".join(sorted(self._stores)) or "none"
+        return NotSubscribedError(
+            f"topic {topic!r} is not subscribed by {self.node_id}; subscribed: {subscribed}"
+        )

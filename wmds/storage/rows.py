@@ -14,7 +14,7 @@ from typing import Any
 
 import msgpack
 
-from wmds.core.codec import MAX_COUNTER, packb
+from wmds.core.codec import MAX_COUNTER, packb, to_runs
 from wmds.core.dot import Dot
 from wmds.core.errors import ValidationError
 from wmds.core.ids import check_key, check_node_id
@@ -79,12 +79,7 @@ def knowledge_rows(knowledge: Knowledge) -> dict[str, KnowledgeRow]:
     """The rows of a knowledge, by origin."""
     rows: dict[str, KnowledgeRow] = {}
     for node, base, exceptions in knowledge.entries():
-        runs: list[int] = []
-        for counter in exceptions:
-            if runs and counter == runs[-1] + 1:
-                runs[-1] = counter
-            else:
-                runs.extend((counter, counter))
+        runs = to_runs(exceptions)
         rows[node] = (base, packb(runs) if runs else None)
     return rows
 
