@@ -29,8 +29,10 @@ pytest: $(STAMP)
 
 test: lint pytest
 
+# `make bench BENCH_ARGS=` runs the full sizes (1000 nodes: about 15 minutes).
+BENCH_ARGS ?= --quick
 bench: $(BSTAMP)
-	$(PY) bench/bench_sim.py --quick
+	$(PY) bench/bench_sim.py $(BENCH_ARGS)
 
 demo:
 	@echo "The demonstration is not built yet (it arrives with the last issue)."

@@ -81,6 +81,10 @@ def convergence(size: int, seed: int, idle_seconds: float) -> dict[str, Any]:
     net.reset_stats()
     net.run_for(idle_seconds)
     idle = net.stats.sent_bytes / size / idle_seconds
+    idle_by_type = {
+        kind: round(sent / size / idle_seconds, 2)
+        for kind, sent in sorted(net.stats.sent_bytes_by_type.items())
+    }
     wall = time.perf_counter() - started
     log(
         f"nodes={size}: converged={converged} in {seconds:.2f} virtual s, idle {idle:.1f} B/s"
@@ -90,6 +94,7 @@ def convergence(size: int, seed: int, idle_seconds: float) -> dict[str, Any]:
         "converged": converged,
         "seconds": round(seconds, 3),
         "idle": round(idle, 2),
+        "idle_by_type": idle_by_type,
         "wall_seconds": round(wall, 2),
         "problems": problems[:5],
     }
@@ -171,6 +176,7 @@ def main() -> None:
         "nodes": sizes,
         "seconds_to_converge": {str(s): r["seconds"] for s, r in runs.items()},
         "bytes_per_node_per_s_idle": {str(s): r["idle"] for s, r in runs.items()},
+        "idle_bytes_by_type": {str(s): r["idle_by_type"] for s, r in runs.items()},
         "wall_seconds": {str(s): r["wall_seconds"] for s, r in runs.items()},
         "delta_bytes_10_of_1000": delta["total"],
         "pycrdt_delta_bytes_10_of_1000": y_delta,

@@ -377,7 +377,7 @@ def test_unsupported_version(envelope):
     assert reason_of(packb(envelope)) == "version"
 
 
-@pytest.mark.parametrize("kind", [0, 7, 99, -1, "beacon", None])
+@pytest.mark.parametrize("kind", [0, 8, 99, -1, "beacon", None])
 def test_unknown_type(kind):
     assert reason_of(packb([VERSION, kind, "a"])) == "type"
 

@@ -25,13 +25,14 @@ from wmds.core import (
 from wmds.core.codec import (
     TYPE_NAMES,
     decode,
+    encode_busy,
     encode_end,
     encode_fragment,
     encode_nack,
     encode_request,
     peek_type,
 )
-from wmds.core.messages import Beacon, End, Fragment, Nack, Records, Request
+from wmds.core.messages import Beacon, Busy, End, Fragment, Nack, Records, Request
 from wmds.testing import LinkProfile, SimNetwork
 
 T = "objects"
@@ -335,6 +336,7 @@ def test_truncated_and_corrupted_real_datagrams_never_raise() -> None:
         encode_end(End("a", T, 5, 1, knowledge)),
         encode_fragment(Fragment("a", 9, 1, 3, b"chunk-of-a-message")),
         encode_nack(Nack("a", 9, (0, 2, 3))),
+        encode_busy(Busy("a", T, 5, 1500)),
     ]
     assert {peek_type(d) for d in samples} >= set(TYPE_NAMES.values())
     rng = random.Random(9)
@@ -375,3 +377,44 @@ def test_a_gap_in_live_updates_is_repaired_before_the_next_beacon() -> None:
     net.run_for(0.05)
     assert b.get(T, "/next") is not None and b.get(T, "/lost") is None
     assert net.run_until_true(lambda: b.get(T, "/lost") is not None, 1.0)
+
+
+def test_busy_is_sent_when_the_answer_could_not_start_soon() -> None:
+    r = replica("me", send_budget=10_000, send_burst=2_400)
+    start(r)
+    for i in range(300):
+        r.put(T, f"/k/{i}", {"pad": "y" * 50}, 0.0)
+    r.handle_timer(1.0)
+    r.datagrams_to_send(1.0)
+    r.receive_datagram(encode_request(Request("p", T, 7, Knowledge())), ("addr-p", 1), 1.0)
+    r.datagrams_to_send(1.0)
+    r.receive_datagram(encode_request(Request("q", T, 8, Knowledge())), ("addr-q", 1), 1.0)
+    replies = [(decode(d, 65507), dest) for d, dest in r.datagrams_to_send(1.0)]
+    busy = [(m, dest) for m, dest in replies if isinstance(m, Busy)]
+    assert len(busy) == 1 and busy[0][1] == ("addr-q", 1)
+    assert busy[0][0].req_id == 8 and busy[0][0].retry_ms >= 1000
+    assert r.stats.refused["busy"] == 1
+
+
+def test_a_requester_told_busy_gives_up_at_once_and_avoids_that_peer() -> None:
+    a, b = replica("a"), replica("b")
+    start(a)
+    start(b)
+    a.put(T, "/x", {"v": 1}, 0.0)
+    for data in _beacons_of(a, 1.0):
+        b.receive_datagram(data, a.address, 1.0)
+    b.handle_timer(1.5)
+    request = next(
+        decode(d, 1200) for d, _ in b.datagrams_to_send(1.5) if peek_type(d) == "request"
+    )
+    b.receive_datagram(encode_busy(Busy("a", T, request.req_id, 5000)), a.address, 1.6)
+    events = list(iter(b.next_event, None))
+    assert any(isinstance(e, SyncFinished) and not e.complete for e in events)
+    for data in _beacons_of(a, 2.0):  # still busy: no new request to a
+        b.receive_datagram(data, a.address, 2.0)
+    b.handle_timer(3.0)
+    assert not [d for d, _ in b.datagrams_to_send(3.0) if peek_type(d) == "request"]
+    for data in _beacons_of(a, 7.0):  # after retry_ms: a may be asked again
+        b.receive_datagram(data, a.address, 7.0)
+    b.handle_timer(7.5)
+    assert [d for d, _ in b.datagrams_to_send(7.5) if peek_type(d) == "request"]

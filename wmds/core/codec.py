@@ -19,6 +19,7 @@ from wmds.core.knowledge import Knowledge
 from wmds.core.messages import (
     Address,
     Beacon,
+    Busy,
     End,
     Fragment,
     Message,
@@ -38,6 +39,7 @@ T_REQUEST = 3
 T_END = 4
 T_FRAGMENT = 5
 T_NACK = 6
+T_BUSY = 7
 
 TYPE_NAMES = {
     T_BEACON: "beacon",
@@ -46,6 +48,7 @@ TYPE_NAMES = {
     T_END: "end",
     T_FRAGMENT: "fragment",
     T_NACK: "nack",
+    T_BUSY: "busy",
 }
 
 MAX_COUNTER = 2**63 - 1
@@ -155,6 +158,10 @@ def encode_fragment(fragment: Fragment) -> bytes:
     )
 
 
+def encode_busy(busy: Busy) -> bytes:
+    return packb([VERSION, T_BUSY, busy.sender, busy.topic, busy.req_id, busy.retry_ms])
+
+
 def encode_nack(nack: Nack) -> bytes:
     runs = to_runs(sorted(set(nack.missing)))
     return packb([VERSION, T_NACK, nack.sender, nack.msg_id, runs])
@@ -252,6 +259,8 @@ def encode(message: Message, max_size: int = 1 << 30) -> bytes:
         return encode_fragment(message)
     if isinstance(message, Nack):
         return encode_nack(message)
+    if isinstance(message, Busy):
+        return encode_busy(message)
     encoded = encode_records(
         message.sender, message.topic, message.req_id, message.seq, message.records, max_size
     )
@@ -314,6 +323,9 @@ def decode(data: bytes, max_size: int) -> Message:
             missing = _expand_runs(obj[4], 0xFFFF)
             _expect(not missing or missing[-1] < 0xFFFF, "nack index")
             return Nack(sender, _uint(obj[3]), tuple(missing))
+        if kind == T_BUSY:
+            _expect(len(obj) == 6, "busy length")
+            return Busy(sender, check_topic(obj[3]), _uint(obj[4]), _uint(obj[5], 3_600_000))
     except ValidationError as exc:
         raise DecodeError("invalid", str(exc)) from None
     except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:

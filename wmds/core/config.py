@@ -39,6 +39,10 @@ class ReplicaConfig:
     send_budget: int = 250_000  # bytes/s for catch-up answers and fragments (token bucket)
     send_burst: int = 24_000  # bytes the bucket holds
     max_answer_queue: int = 8 * MiB  # bytes of queued answers beyond which requests are refused
+    # A request whose answer could not start within this many seconds (the paced queue ahead
+    # of it, at `send_budget`) is refused with Busy, so the requester asks someone else at
+    # once instead of timing out while a late answer is still on its way.
+    answer_start_limit: float = 1.0
     fragment_cache_bytes: int = 16 * MiB  # sent fragments kept for gap requests
     fragment_cache_ttl: float = 30.0  # s
     reassembly_bytes: int = 64 * MiB  # partial messages being reassembled, in all

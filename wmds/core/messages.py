@@ -78,4 +78,14 @@ class Nack:
     missing: tuple[int, ...]
 
 
-Message = Beacon | Records | Request | End | Fragment | Nack
+@dataclass(frozen=True, slots=True)
+class Busy:
+    """A catch-up request refused: the responder could not start its answer soon enough."""
+
+    sender: str
+    topic: str
+    req_id: int
+    retry_ms: int  # do not ask this responder again before this many milliseconds
+
+
+Message = Beacon | Records | Request | End | Fragment | Nack | Busy

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 from wmds.core.codec import (
     decode,
     encode_beacon,
+    encode_busy,
     encode_end,
     encode_records,
     encode_request,
@@ -39,6 +40,7 @@ from wmds.core.knowledge import Knowledge
 from wmds.core.messages import (
     Address,
     Beacon,
+    Busy,
     End,
     Fragment,
     Message,
@@ -142,6 +144,7 @@ class Replica:
         self._scheduled: dict[str, tuple[float, str, Address]] = {}
         self._outstanding: dict[str, _Pending] = {}
         self._last_request: dict[str, float] = {}
+        self._busy_until: dict[str, float] = {}  # peers that refused a request, until when
         self._next_req_id = (config.incarnation << 32) + 1
         self._started = False
         self._next_beacon = 0.0
@@ -282,6 +285,7 @@ class Replica:
             self._next_expiry = now + EXPIRY_CHECK
             for node_id in self._peers.expire(now, self._beacon_interval()):
                 self._events.append(PeerLost(node_id))
+            self._busy_until = {p: t for p, t in self._busy_until.items() if t > now}
 
     def datagrams_to_send(self, now: float) -> list[tuple[bytes, Address | None]]:
         out = list(self._urgent)
@@ -326,6 +330,8 @@ class Replica:
             self._on_end(message, now)
         elif isinstance(message, Fragment):
             self._on_fragment(message, addr, now)
+        elif isinstance(message, Busy):
+            self._on_busy(message, now)
         else:
             self._on_nack(message, addr, now)
 
@@ -340,7 +346,8 @@ class Replica:
             count, hash_ = store.knowledge.digest()
             # When the peer knows fewer dots it will ask us first; once it has caught up
             # its count is at least ours and we ask it for whatever we still lack.
-            if hash_ != digest.hash and digest.count >= count:
+            busy = self._busy_until.get(peer.node_id, 0.0) > now
+            if hash_ != digest.hash and digest.count >= count and not busy:
                 when = now + self._rng.uniform(0, self.config.request_jitter)
                 self._schedule_request(digest.topic, peer.node_id, peer.address, when)
 
@@ -379,8 +386,12 @@ class Replica:
         if answer in self._answers:
             self.stats.refused["answer_in_progress"] += 1
             return
-        if self._bulk_bytes > self.config.max_answer_queue:
-            self.stats.refused["queue_full"] += 1
+        wait = self._bulk_bytes / self.config.send_budget
+        if wait > self.config.answer_start_limit or self._bulk_bytes > self.config.max_answer_queue:
+            self.stats.refused["busy"] += 1
+            retry_ms = min(3_600_000, round(1000 * max(wait, self.config.request_min_interval)))
+            busy = Busy(self.node_id, request.topic, request.req_id, retry_ms)
+            self._urgent.append((encode_busy(busy), addr))
             return
         missing = store.missing_for(request.knowledge)
         messages = encode_records(
@@ -399,6 +410,17 @@ class Replica:
         pending.end = end
         pending.deadline = now + self.config.request_timeout
         self._check_answer(end.topic)
+
+    def _on_busy(self, busy: Busy, now: float) -> None:
+        self._busy_until[busy.sender] = now + busy.retry_ms / 1000.0
+        pending = self._outstanding.get(busy.topic)
+        if pending is None or pending.req_id != busy.req_id:
+            self.stats.ignored["late_answer"] += 1
+            return
+        # The next beacon from a peer that is not busy may ask again at once.
+        del self._outstanding[busy.topic]
+        self._last_request.pop(busy.topic, None)
+        self._events.append(SyncFinished(busy.topic, busy.sender, 0, False))
 
     def _check_answer(self, topic: str) -> None:
         """Once every batch of an answer is in, learn the responder's knowledge.
@@ -431,6 +453,9 @@ class Replica:
         self._handle(inner, addr, now)
 
     def _on_nack(self, nack: Nack, addr: Address, now: float) -> None:
+        if self._bulk_bytes > self.config.max_answer_queue:
+            self.stats.refused["queue_full"] += 1
+            return
         datagrams = self._fragmenter.resend(nack, now)
         if not datagrams:
             self.stats.ignored["nack_expired"] += 1
