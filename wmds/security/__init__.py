@@ -1,0 +1,69 @@
+"""The team-key security layer: every datagram sealed under the team key, checked on receipt.
+
+Sans-IO apart from the small key and nonce-counter files. `seal` seals and opens datagrams,
+`window` guards against replays, `nonces` hands out never-repeated counters, `keys` makes,
+loads and chooses team key files, `factory` puts them together for a node. docs/security.md
+describes the format, the threat model and key handling.
+"""
+
+from wmds.security.factory import NONCE_FILE_NAME, make_sealer
+from wmds.security.keys import (
+    ENV_CONFIG_DIR,
+    ENV_KEY_FILE,
+    KeyFileError,
+    ResolvedKey,
+    default_key_path,
+    generate_key_file,
+    key_file_warning,
+    load_key,
+    resolve_team_key,
+)
+from wmds.security.nonces import (
+    COUNTER_MAX,
+    FileNonceSource,
+    MemoryNonceSource,
+    NonceError,
+    NonceSource,
+)
+from wmds.security.seal import (
+    INSECURE_WARNING,
+    MAX_OVERHEAD,
+    DatagramSealer,
+    PlainSealer,
+    SealError,
+    TeamSealer,
+    derive_subkey,
+    key_id,
+    status_line,
+)
+from wmds.security.window import ReplayWindow, SenderWindows
+
+__all__ = [
+    "COUNTER_MAX",
+    "ENV_CONFIG_DIR",
+    "ENV_KEY_FILE",
+    "INSECURE_WARNING",
+    "MAX_OVERHEAD",
+    "NONCE_FILE_NAME",
+    "DatagramSealer",
+    "FileNonceSource",
+    "KeyFileError",
+    "MemoryNonceSource",
+    "NonceError",
+    "NonceSource",
+    "PlainSealer",
+    "ReplayWindow",
+    "ResolvedKey",
+    "SealError",
+    "SenderWindows",
+    "TeamSealer",
+    "default_key_path",
+    "derive_subkey",
+    "generate_key_file",
+    "key_file_warning",
+    "key_id",
+    "load_key",
+    "make_sealer",
+    "resolve_team_key",
+    "status_line",
+]
