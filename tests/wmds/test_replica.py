@@ -88,22 +88,34 @@ def test_beacon_with_many_topics_is_split_into_parts() -> None:
     assert {d.topic for b in beacons for d in b.topics} == set(topics)  # type: ignore[union-attr]
 
 
-def test_local_writes_are_batched_many_records_per_datagram() -> None:
+def _records_sent(out: list[tuple[bytes, object]]) -> list[Record]:
+    return [
+        rec
+        for d, _ in out
+        if peek_type(d) == "records"
+        for rec in decode(d, 1200).records  # type: ignore[union-attr]
+    ]
+
+
+def test_a_write_after_quiet_goes_at_once_and_a_burst_is_batched() -> None:
     r = replica("me")
     start(r)
     r.datagrams_to_send(0.0)
-    for i in range(200):
-        r.put(T, f"/k/{i}", {"i": i}, 1.0)
-    assert r.datagrams_to_send(1.0) == []  # held for the batch delay
+    r.put(T, "/first", {"i": 0}, 1.0)
+    out = r.datagrams_to_send(1.0)  # no batch delay after a quiet spell
+    assert [rec.key for rec in _records_sent(out)] == ["/first"]
+    assert all(dest is None for _, dest in out)  # multicast
+    for i in range(200):  # a burst right after: held for the batch delay...
+        r.put(T, f"/k/{i}", {"i": i}, 1.001)
+    assert _records_sent(r.datagrams_to_send(1.001)) == []
     timer = r.get_timer()
     assert timer is not None and timer <= 1.0 + r.config.batch_delay
     r.handle_timer(1.0 + r.config.batch_delay)
-    out = r.datagrams_to_send(1.01)
-    sent = [d for d, dest in out if peek_type(d) == "records"]
-    assert all(dest is None for _, dest in out)  # multicast
+    out = r.datagrams_to_send(1.0 + r.config.batch_delay)
+    sent = [d for d, _ in out if peek_type(d) == "records"]
     assert all(len(d) <= 1200 for d in sent)
-    records = [rec for d in sent for rec in decode(d, 1200).records]  # type: ignore[union-attr]
-    assert [rec.key for rec in records] == [f"/k/{i}" for i in range(200)]
+    # ...then sent together, many records per datagram.
+    assert [rec.key for rec in _records_sent(out)] == [f"/k/{i}" for i in range(200)]
     assert len(sent) <= 5  # ~ 200 records of ~20 bytes in 1200-byte datagrams
 
 

@@ -141,6 +141,7 @@ class Replica:
         )
         self._pending_writes: dict[str, list[Record]] = {}
         self._flush_at: float | None = None
+        self._last_flush = float("-inf")
         self._scheduled: dict[str, tuple[float, str, Address]] = {}
         self._outstanding: dict[str, _Pending] = {}
         self._last_request: dict[str, float] = {}
@@ -288,6 +289,8 @@ class Replica:
             self._busy_until = {p: t for p, t in self._busy_until.items() if t > now}
 
     def datagrams_to_send(self, now: float) -> list[tuple[bytes, Address | None]]:
+        if self._flush_at is not None and now >= self._flush_at:
+            self._flush_writes(now)
         out = list(self._urgent)
         self._urgent.clear()
         while self._bulk and self._bucket.take(len(self._bulk[0].data), now):
@@ -470,10 +473,13 @@ class Replica:
         self._events.append(KeyChanged(record.topic, record.key, entry, True))
         self._pending_writes.setdefault(record.topic, []).append(record)
         if self._flush_at is None:
-            self._flush_at = now + self.config.batch_delay
+            # The first write after a quiet spell goes out at once; writes that follow
+            # within `batch_delay` of a flush wait for the next one, many per datagram.
+            self._flush_at = max(now, self._last_flush + self.config.batch_delay)
 
     def _flush_writes(self, now: float) -> None:
         self._flush_at = None
+        self._last_flush = now
         pending, self._pending_writes = self._pending_writes, {}
         for topic, records in pending.items():
             batches = encode_records(self.node_id, topic, 0, 0, records, self.config.max_datagram)
