@@ -430,3 +430,35 @@ def test_a_requester_told_busy_gives_up_at_once_and_avoids_that_peer() -> None:
         b.receive_datagram(data, a.address, 7.0)
     b.handle_timer(7.5)
     assert [d for d, _ in b.datagrams_to_send(7.5) if peek_type(d) == "request"]
+
+
+def test_a_snapshot_being_sent_does_not_hold_back_an_alert() -> None:
+    net, (a, b) = team("a", "b", topics=frozenset({"alerts", "snapshots"}))
+    net.run_for(2.0)
+    a.put("snapshots", "/snap/1", {"jpeg": random.Random(5).randbytes(4_000_000)}, net.now)
+    net.kick("a")
+    net.run_for(1.0)  # the snapshot's fragments are being paced out (about 16 s of budget)
+    assert b.get("snapshots", "/snap/1") is None
+    a.put("alerts", "/nodes/a/alert", {"active": True}, net.now)
+    net.kick("a")
+    sent_at = net.now
+    assert net.run_until_true(lambda: b.get("alerts", "/nodes/a/alert") is not None, 5.0, 0.01)
+    assert net.now - sent_at < 0.3
+
+
+def test_a_big_catch_up_does_not_hold_back_an_alert_catch_up() -> None:
+    net, (a, b) = team("a", "b", topics=frozenset({"alerts", "map"}))
+    net.run_for(2.0)
+    net.isolate("b")
+    tile = random.Random(6).randbytes(1000)
+    for i in range(2000):  # 2 MB of map tiles: 8 s at the default budget
+        a.put("map", f"/tiles/{i}", {"cells": tile}, net.now)
+    a.put("alerts", "/nodes/a/alert", {"active": True, "reason": "blocked"}, net.now)
+    net.run_for(2.0)
+    net.heal()
+    healed = net.now
+    assert net.run_until_true(lambda: b.get("alerts", "/nodes/a/alert") is not None, 10.0, 0.01)
+    alert_after = net.now - healed
+    assert len(b.keys("map")) < 1000  # the map answer is still flowing...
+    assert alert_after < 1.6  # ...and the alert came within one beacon round and a few 100 ms
+    assert net.run_until_true(lambda: len(b.keys("map")) == 2000, 30.0)

@@ -2,16 +2,33 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 from wmds.core.codec import TEXT_MAX
 from wmds.core.errors import ValidationError
 from wmds.core.ids import check_node_id, check_topic
 from wmds.core.messages import Address
+from wmds.core.sendqueue import LEVELS
 
 MiB = 1024 * 1024
 TOPICS_MAX = 1000  # subscribed topics (their digests must fit 255 beacon parts)
 BEACON_INTERVAL_MAX = 600.0  # s, however large the team
+
+# Alerts and operation state first, then POIs and objects, then positions and commands, then
+# map tiles, then snapshots (the team ontology names the topics).
+TOPIC_PRIORITIES = {
+    "alerts": 0,
+    "operation": 0,
+    "pois": 1,
+    "objects": 1,
+    "team": 2,
+    "positions": 2,
+    "commands": 2,
+    "map": 3,
+    "snapshots": 4,
+}
+DEFAULT_PRIORITY = 2
 
 
 @dataclass(frozen=True)
@@ -36,7 +53,7 @@ class ReplicaConfig:
     request_min_interval: float = 0.5  # s between two requests for one topic
     request_timeout: float = 3.0  # s without answer traffic before a request is given up
     gap_delay: float = 0.1  # s a gap in live updates may last before a request
-    send_budget: int = 250_000  # bytes/s for catch-up answers and fragments (token bucket)
+    send_budget: int = 250_000  # bytes/s this node sends in all (token bucket)
     send_burst: int = 24_000  # bytes the bucket holds
     max_answer_queue: int = 8 * MiB  # bytes of queued answers beyond which requests are refused
     # A request whose answer could not start within this many seconds (the paced queue ahead
@@ -48,6 +65,9 @@ class ReplicaConfig:
     reassembly_bytes: int = 64 * MiB  # partial messages being reassembled, in all
     nack_delay: float = 0.2  # s of silence before asking for missing fragments
     max_nacks: int = 6  # gap requests for one message before giving up on it
+    # Send priority of each topic (0 first): paced datagrams (answers, fragments) of a topic
+    # wait only behind those of its level and above. Unlisted topics get DEFAULT_PRIORITY.
+    priorities: Mapping[str, int] = field(default_factory=lambda: dict(TOPIC_PRIORITIES))
     seed: int | None = None  # jitter source; None derives it from node id and incarnation
     # How many times this node's data has been opened before (the storage layer counts):
     # message and request ids start from it, so a restarted node never repeats its old ids.
@@ -73,8 +93,14 @@ class ReplicaConfig:
         for name in ("batch_delay", "beacon_interval", "request_timeout", "nack_delay"):
             if getattr(self, name) <= 0:
                 raise ValidationError(f"{name} must be positive")
+        for topic, level in self.priorities.items():
+            if not 0 <= level < LEVELS:
+                raise ValidationError(f"priority of {topic!r} must be in 0..{LEVELS - 1}")
         if self.send_budget <= 0 or self.send_burst < self.max_datagram:
             raise ValidationError("send_budget must be positive and send_burst >= max_datagram")
+
+    def priority(self, topic: str) -> int:
+        return self.priorities.get(topic, DEFAULT_PRIORITY)
 
     @property
     def max_message(self) -> int:

@@ -25,14 +25,16 @@ class Fragmenter:
         self._sender = sender
         overhead = 24 + len(packb(sender))  # envelope, message id, index, total, bin header
         self.chunk_size = max_datagram - overhead
-        self._cache: OrderedDict[int, tuple[list[bytes], float, int]] = OrderedDict()
+        # message id -> (fragments, expiry, bytes, send priority level)
+        self._cache: OrderedDict[int, tuple[list[bytes], float, int, int]] = OrderedDict()
         self._cache_bytes = 0
         self._cache_limit = cache_bytes
         self._ttl = ttl
         self._next_id = first_id
 
-    def split(self, data: bytes, now: float) -> list[bytes]:
-        """The fragment datagrams of `data` (kept in the cache for gap requests)."""
+    def split(self, data: bytes, now: float, level: int = 0) -> list[bytes]:
+        """The fragment datagrams of `data` (kept in the cache for gap requests, with the
+        priority `level` their re-sends are queued at)."""
         total = -(-len(data) // self.chunk_size)
         if total > MAX_FRAGMENTS:
             raise ValueError(f"message of {len(data)} bytes needs more than {MAX_FRAGMENTS} parts")
@@ -50,23 +52,24 @@ class Fragmenter:
             for index in range(total)
         ]
         size = sum(len(d) for d in datagrams)
-        self._cache[msg_id] = (datagrams, now + self._ttl, size)
+        self._cache[msg_id] = (datagrams, now + self._ttl, size, level)
         self._cache_bytes += size
         self._evict(now)
         return datagrams
 
-    def resend(self, nack: Nack, now: float) -> list[bytes]:
-        """The cached fragments a Nack asks for (empty when they are no longer kept)."""
+    def resend(self, nack: Nack, now: float) -> tuple[list[bytes], int]:
+        """The cached fragments a Nack asks for (none when they are no longer kept), and
+        their priority level."""
         self._evict(now)
         cached = self._cache.get(nack.msg_id)
         if cached is None:
-            return []
-        datagrams = cached[0]
-        return [datagrams[i] for i in nack.missing if i < len(datagrams)]
+            return [], 0
+        datagrams, _, _, level = cached
+        return [datagrams[i] for i in nack.missing if i < len(datagrams)], level
 
     def _evict(self, now: float) -> None:
         while self._cache:
-            msg_id, (_, expires, size) = next(iter(self._cache.items()))
+            msg_id, (_, expires, size, _) = next(iter(self._cache.items()))
             if self._cache_bytes <= self._cache_limit and expires > now:
                 break
             del self._cache[msg_id]

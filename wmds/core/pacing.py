@@ -27,6 +27,12 @@ class TokenBucket:
             return True
         return False
 
+    def spend(self, size: int, now: float) -> None:
+        """Count datagrams sent without waiting (beacons, requests, live writes): the bucket
+        may go into debt, down to minus one burst, which delays what is paced."""
+        self._refill(now)
+        self._tokens = max(self._tokens - size, -self.burst)
+
     def ready_at(self, size: int) -> float:
         """When `size` tokens will be there, counted from the last `take`."""
         stamp = self._stamp or 0.0

@@ -52,6 +52,7 @@ from wmds.core.messages import (
 from wmds.core.pacing import TokenBucket
 from wmds.core.peers import PeerInfo, PeerTable
 from wmds.core.record import Entry, Record
+from wmds.core.sendqueue import PacedQueue, Queued
 from wmds.core.store import Dirty, TopicStore
 
 UDP_MAX = 65507
@@ -94,13 +95,6 @@ class _Pending:
     end: End | None = None
 
 
-@dataclass
-class _Queued:
-    data: bytes
-    dest: Address | None
-    answer: tuple[Address, str] | None  # the catch-up answer this datagram belongs to
-
-
 class Replica:
     def __init__(self, config: ReplicaConfig) -> None:
         self.config = config
@@ -121,8 +115,7 @@ class Replica:
         self._peers = PeerTable(config.peer_timeout_beacons)
         self._events: deque[Event] = deque()
         self._urgent: deque[tuple[bytes, Address | None]] = deque()
-        self._bulk: deque[_Queued] = deque()
-        self._bulk_bytes = 0
+        self._bulk = PacedQueue()
         self._answers: Counter[tuple[Address, str]] = Counter()
         self._bucket = TokenBucket(config.send_budget, config.send_burst)
         self._fragmenter = Fragmenter(
@@ -254,8 +247,9 @@ class Replica:
         deadline = self._reassembler.next_deadline()
         if deadline is not None:
             times.append(deadline)
-        if self._bulk:
-            times.append(self._bucket.ready_at(len(self._bulk[0].data)))
+        head = self._bulk.peek()
+        if head is not None:
+            times.append(self._bucket.ready_at(len(head.data)))
         return min(times)
 
     def handle_timer(self, now: float) -> None:
@@ -293,9 +287,10 @@ class Replica:
             self._flush_writes(now)
         out = list(self._urgent)
         self._urgent.clear()
-        while self._bulk and self._bucket.take(len(self._bulk[0].data), now):
-            item = self._bulk.popleft()
-            self._bulk_bytes -= len(item.data)
+        for data, _ in out:  # urgent datagrams go at once but still count against the budget
+            self._bucket.spend(len(data), now)
+        while (head := self._bulk.peek()) is not None and self._bucket.take(len(head.data), now):
+            item = self._bulk.pop()
             if item.answer is not None:
                 self._answers[item.answer] -= 1
                 if self._answers[item.answer] <= 0:
@@ -389,8 +384,9 @@ class Replica:
         if answer in self._answers:
             self.stats.refused["answer_in_progress"] += 1
             return
-        wait = self._bulk_bytes / self.config.send_budget
-        if wait > self.config.answer_start_limit or self._bulk_bytes > self.config.max_answer_queue:
+        level = self.config.priority(request.topic)
+        wait = self._bulk.bytes_ahead(level) / self.config.send_budget
+        if wait > self.config.answer_start_limit or self._bulk.bytes > self.config.max_answer_queue:
             self.stats.refused["busy"] += 1
             retry_ms = min(3_600_000, round(1000 * max(wait, self.config.request_min_interval)))
             busy = Busy(self.node_id, request.topic, request.req_id, retry_ms)
@@ -403,7 +399,7 @@ class Replica:
         end = End(self.node_id, request.topic, request.req_id, len(messages), store.knowledge)
         messages.append(encode_end(end))
         for data in messages:
-            self._queue_bulk(data, addr, answer, now)
+            self._queue_bulk(data, addr, answer, request.topic, now)
 
     def _on_end(self, end: End, now: float) -> None:
         pending = self._outstanding.get(end.topic)
@@ -456,15 +452,14 @@ class Replica:
         self._handle(inner, addr, now)
 
     def _on_nack(self, nack: Nack, addr: Address, now: float) -> None:
-        if self._bulk_bytes > self.config.max_answer_queue:
+        if self._bulk.bytes > self.config.max_answer_queue:
             self.stats.refused["queue_full"] += 1
             return
-        datagrams = self._fragmenter.resend(nack, now)
+        datagrams, level = self._fragmenter.resend(nack, now)
         if not datagrams:
             self.stats.ignored["nack_expired"] += 1
         for data in datagrams:
-            self._bulk.append(_Queued(data, addr, None))
-            self._bulk_bytes += len(data)
+            self._bulk.push(level, Queued(data, addr, None))
 
     # -- sending -------------------------------------------------------------------------
 
@@ -487,7 +482,7 @@ class Replica:
                 if len(data) <= self.config.max_datagram:
                     self._urgent.append((data, None))
                 else:
-                    self._queue_bulk(data, None, None, now)
+                    self._queue_bulk(data, None, None, topic, now)
 
     def _send_beacon(self) -> None:
         """Multicast the beacon, split by topic into parts that each fit one datagram."""
@@ -559,14 +554,20 @@ class Replica:
         self._last_request[topic] = now
 
     def _queue_bulk(
-        self, data: bytes, dest: Address | None, answer: tuple[Address, str] | None, now: float
+        self,
+        data: bytes,
+        dest: Address | None,
+        answer: tuple[Address, str] | None,
+        topic: str,
+        now: float,
     ) -> None:
-        pieces = (
-            [data] if len(data) <= self.config.max_datagram else self._fragmenter.split(data, now)
-        )
+        level = self.config.priority(topic)
+        if len(data) <= self.config.max_datagram:
+            pieces = [data]
+        else:
+            pieces = self._fragmenter.split(data, now, level)
         for piece in pieces:
-            self._bulk.append(_Queued(piece, dest, answer))
-            self._bulk_bytes += len(piece)
+            self._bulk.push(level, Queued(piece, dest, answer))
             if answer is not None:
                 self._answers[answer] += 1
 
