@@ -1,0 +1,136 @@
+"""schemathesis against the live REST API: a real node served by uvicorn on 127.0.0.1.
+
+The node and its server run in an event loop of their own thread (the node is not
+thread-safe, so it must live where uvicorn calls the app); schemathesis sends its generated
+requests (valid and invalid) over HTTP and checks that no answer is a 5xx and that every
+answer conforms to `/openapi.json` (status code, content type, body schema). The watch stream
+never ends by itself, so it is left to tests/api/test_app.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import tempfile
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+from schemathesis.generation import GenerationMode
+
+from tests.api.conftest import node_config, random_net
+from wmds.aio import Node
+from wmds.api import RestServer, create_app
+
+MAX_EXAMPLES = 40
+
+
+class ServedNode:
+    """A node and its REST server, running in a background thread's event loop."""
+
+    def __init__(self, data_dir: Path) -> None:
+        self.data_dir = data_dir
+        self.url = ""
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._thread = threading.Thread(target=self._main, name="served-node", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+        if not self._ready.wait(15):
+            raise RuntimeError("the node did not start within 15 s")
+        if self._error is not None:
+            raise self._error
+
+    def stop(self) -> None:
+        if self._loop is not None and self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(15)
+
+    def _main(self) -> None:
+        asyncio.run(self._serve())
+
+    async def _serve(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        try:
+            config = node_config(random_net(), self.data_dir, "schema", topics=frozenset({"team"}))
+            async with Node(config) as node:
+                node.topic("team").put("/nodes/o1/location", {"x": 1.0, "raw": b"\x00\x01"})
+                async with RestServer(create_app(node), "127.0.0.1", 0) as server:
+                    self.url = server.url
+                    self._ready.set()
+                    await self._stop.wait()
+        except BaseException as exc:
+            self._error = exc
+            self._ready.set()
+
+
+@pytest.fixture(scope="module")
+def served_url() -> Iterator[str]:
+    with tempfile.TemporaryDirectory() as tmp:
+        served = ServedNode(Path(tmp) / "node")
+        served.start()
+        try:
+            yield served.url
+        finally:
+            served.stop()
+
+
+@pytest.fixture(scope="module")
+def api_schema(served_url: str) -> Any:
+    return schemathesis.openapi.from_url(f"{served_url}/openapi.json")
+
+
+# Every operation but the watch stream. (schemathesis' own pytest integration, `from_fixture`,
+# does not work with pytest 9, so the operations are driven here with hypothesis directly.)
+OPERATIONS = [
+    "GET /api/v1/node",
+    "GET /api/v1/topics",
+    "GET /api/v1/topics/{topic}/keys",
+    "GET /api/v1/topics/{topic}/items/{key}",
+    "PUT /api/v1/topics/{topic}/items/{key}",
+    "DELETE /api/v1/topics/{topic}/items/{key}",
+    "POST /api/v1/subscriptions",
+    "DELETE /api/v1/subscriptions/{topic}",
+]
+
+
+def test_the_schema_lists_every_operation(api_schema: Any) -> None:
+    labels = {result.ok().label for result in api_schema.get_all_operations()}
+    assert labels == {*OPERATIONS, "GET /api/v1/topics/{topic}/watch"}
+
+
+# Valid and invalid requests for each operation; those without inputs have no invalid ones.
+CASES = [
+    (label, mode)
+    for label in OPERATIONS
+    for mode in GenerationMode
+    if mode.is_positive or "{" in label or label.startswith("POST")
+]
+
+
+@pytest.mark.parametrize(("label", "mode"), CASES, ids=[f"{lb} {md}" for lb, md in CASES])
+def test_operation_conforms_to_the_schema(
+    api_schema: Any, served_url: str, label: str, mode: GenerationMode
+) -> None:
+    operation = api_schema.find_operation_by_label(label)
+    assert operation is not None, label
+
+    @given(case=operation.as_strategy(generation_mode=mode))
+    @settings(
+        max_examples=MAX_EXAMPLES,
+        deadline=None,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+    )
+    def check(case: Any) -> None:
+        response = case.call_and_validate(base_url=served_url)
+        assert response.status_code < 500, response.text
+
+    check()

@@ -1,0 +1,388 @@
+"""The `wmds` command as real processes: `python -m wmds run` nodes on 127.0.0.1 replicating
+to each other, the client commands through their REST APIs, signals, and error exits.
+
+Argument checking is also tested in-process through `wmds.cli.main` (fast); every error is
+one line on stderr, exit 2 for usage and 1 for runtime, and never a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import random
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from wmds.cli import DEFAULT_URL, item_path, main, node_url
+
+TIMEOUT = 20.0
+
+
+def private_net() -> list[str]:
+    group = f"239.255.{random.randrange(256)}.{random.randrange(1, 255)}"
+    return ["--group", group, "--port", str(40000 + random.randrange(20000))]
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.fixture
+def env(tmp_path: Path) -> dict[str, str]:
+    """The environment of the processes: no default key or node outside the test's dir."""
+    env = dict(os.environ)
+    env["WMDS_CONFIG_DIR"] = str(tmp_path / "config")
+    env.pop("WMDS_NODE", None)
+    env.pop("WMDS_TEAM_KEY_FILE", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+Wmds = Callable[..., subprocess.CompletedProcess[str]]
+
+
+@pytest.fixture
+def wmds(env: dict[str, str], tmp_path: Path) -> Wmds:
+    """``wmds("get", "--node", url, "team", "/k")``: one client command, run to its end."""
+
+    def run(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "wmds", *args],
+            input=stdin,
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=tmp_path,
+            timeout=TIMEOUT,
+        )
+
+    return run
+
+
+class NodeProcess:
+    """A `wmds run` process; `start()` returns once it printed its REST URL."""
+
+    def __init__(self, args: list[str], env: dict[str, str], cwd: Path) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "wmds", "run", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=cwd,
+        )
+        self.lines: queue.Queue[str | None] = queue.Queue()
+        self.stdout: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+        self.url = ""
+        self.stderr = ""
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.stdout.append(line)
+            self.lines.put(line)
+        self.lines.put(None)
+
+    def wait_serving(self) -> str:
+        deadline = time.monotonic() + TIMEOUT
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=max(0.01, deadline - time.monotonic()))
+            except queue.Empty:
+                break
+            if line is None:
+                break
+            if line.startswith("REST "):
+                self.url = line.split()[1]
+                return self.url
+        self.stop(signal.SIGKILL)
+        raise AssertionError(f"wmds run did not serve; stderr:\n{self.stderr}")
+
+    def stop(self, signum: int = signal.SIGTERM) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signum)
+        try:
+            _, self.stderr = self.proc.communicate(timeout=TIMEOUT)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, self.stderr = self.proc.communicate()
+            raise AssertionError("wmds run did not stop on a signal") from None
+        return self.proc.returncode
+
+
+@pytest.fixture
+def spawn(env: dict[str, str], tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
+    started: list[NodeProcess] = []
+
+    def start(*args: str) -> NodeProcess:
+        process = NodeProcess(list(args), env, tmp_path)
+        started.append(process)
+        process.wait_serving()
+        return process
+
+    yield start
+    for process in started:
+        if process.proc.poll() is None:
+            process.stop(signal.SIGKILL)
+
+
+def until(check: Callable[[], bool], what: str, timeout: float = 8.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not check():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {timeout} s")
+        time.sleep(0.1)
+
+
+def one_line_error(result: subprocess.CompletedProcess[str], code: int, fragment: str) -> None:
+    assert result.returncode == code, (result.stdout, result.stderr)
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert fragment in lines[0], lines[0]
+
+
+# -- two real nodes -----------------------------------------------------------------------------
+
+
+def test_two_nodes_replicate_through_the_cli(
+    spawn: Callable[..., NodeProcess], wmds: Wmds, tmp_path: Path
+) -> None:
+    key_file = tmp_path / "team.key"
+    made = wmds("keygen", str(key_file))
+    assert made.returncode == 0, made.stderr
+    assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
+    net = private_net()
+    common = [*net, "--rest", "127.0.0.1:0", "--team-key", str(key_file)]
+    alpha = spawn("--name", "alpha", "--role", "operator", "--data", "a", *common)
+    bravo = spawn("--name", "bravo", "--data", "b", "--topics", "team,pois", *common)
+
+    info = json.loads((tmp_path / "a" / "node.json").read_text())
+    assert info["name"] == "alpha" and info["rest"] == alpha.url
+    assert info["id"].startswith("alpha-")
+    assert json.loads((tmp_path / "b" / "node.json").read_text())["rest"] == bravo.url
+
+    put = wmds(
+        "put", "--node", "a", "team", "/nodes/o1/location", '{"x": 1.5, "b": {"$bytes": "AQ=="}}'
+    )
+    assert put.returncode == 0, put.stderr
+    assert put.stdout.strip() == f"team /nodes/o1/location = {info['id']}:1"
+
+    def replicated() -> bool:
+        got = wmds("get", "--node", bravo.url, "team", "nodes/o1/location")
+        return got.returncode == 0 and json.loads(got.stdout) == {"x": 1.5, "b": {"$bytes": "AQ=="}}
+
+    until(replicated, "bravo has alpha's write")
+    full = json.loads(wmds("get", "--node", "b", "--json", "team", "/nodes/o1/location").stdout)
+    assert full["dot"] == f"{info['id']}:1" and len(full["siblings"]) == 1
+    keys = wmds("keys", "--node", bravo.url, "team", "--prefix", "/nodes")
+    assert keys.stdout.splitlines() == ["/nodes/o1/location"]
+    from_stdin = wmds("put", "--node", "a", "--json", "team", "/notes/n1", "-", stdin='{"t": "hi"}')
+    assert json.loads(from_stdin.stdout)["value"] == {"t": "hi"}, from_stdin.stderr
+
+    # watch on bravo sees writes made on alpha, one JSON line each, until Ctrl-C.
+    watcher = subprocess.Popen(
+        [sys.executable, "-m", "wmds", "watch", "--node", bravo.url, "team", "--prefix", "/pois"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        lines: queue.Queue[str] = queue.Queue()
+
+        def read() -> None:
+            assert watcher.stdout is not None
+            for line in watcher.stdout:
+                lines.put(line)
+
+        threading.Thread(target=read, daemon=True).start()
+        event = None
+        for attempt in range(40):  # until the watch is connected and a write shows up
+            wmds("put", "--node", alpha.url, "team", f"/pois/p{attempt}", '{"label": "door"}')
+            try:
+                event = json.loads(lines.get(timeout=0.3))
+                break
+            except queue.Empty:
+                continue
+        assert event is not None, "the watch saw no write"
+        assert event["topic"] == "team" and event["key"].startswith("/pois/p")
+        assert event["value"] == {"label": "door"} and event["local"] is False
+    finally:
+        watcher.send_signal(signal.SIGINT)
+        _, watch_err = watcher.communicate(timeout=TIMEOUT)
+    assert watcher.returncode == 0, watch_err
+    assert "Traceback" not in watch_err
+
+    status = wmds("status", "--node", bravo.url)
+    assert status.returncode == 0, status.stderr
+    assert "sealed with team key" in status.stdout
+    assert info["id"] in status.stdout and "pois caught up" in status.stdout
+
+    def caught_up() -> bool:  # once alpha's next beacon announces its latest writes
+        return "team caught up" in wmds("status", "--node", bravo.url).stdout
+
+    until(caught_up, "bravo shows team caught up with alpha")
+    as_json = json.loads(wmds("status", "--node", bravo.url, "--json").stdout)
+    assert [peer["id"] for peer in as_json["peers"]] == [info["id"]]
+    assert as_json["insecure"] is False
+
+    removed = wmds("rm", "--node", bravo.url, "team", "/nodes/o1/location")
+    assert removed.returncode == 0, removed.stderr
+
+    def deleted_on_alpha() -> bool:
+        got = wmds("get", "--node", alpha.url, "team", "/nodes/o1/location")
+        return got.returncode == 1 and "not held" in got.stderr
+
+    until(deleted_on_alpha, "alpha sees the delete")
+
+    for process in (alpha, bravo):
+        assert process.stop(signal.SIGTERM) == 0, process.stderr
+        assert "Traceback" not in process.stderr
+        assert "stopped" in process.stderr
+
+
+def test_an_insecure_node_says_so_and_stops_on_sigint(
+    spawn: Callable[..., NodeProcess], wmds: Wmds, tmp_path: Path
+) -> None:
+    node = spawn(
+        "--name", "loud", "--data", "loud", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    )
+    status = wmds("status", "--node", str(tmp_path / "loud"))
+    assert status.returncode == 0, status.stderr
+    assert status.stdout.startswith("!!! INSECURE")
+    assert node.stop(signal.SIGINT) == 0
+    assert "INSECURE" in node.stderr and "Traceback" not in node.stderr
+    # Restarted on the same data directory, it is the same node.
+    again = spawn(
+        "--name", "loud", "--data", "loud", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    )
+    info = json.loads((tmp_path / "loud" / "node.json").read_text())
+    assert json.loads(wmds("status", "--node", again.url, "--json").stdout)["id"] == info["id"]
+    assert again.stop() == 0
+
+
+def test_runtime_failures_of_run_are_one_line(wmds: Wmds, tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        busy = wmds(
+            "run",
+            "--name",
+            "x",
+            "--data",
+            "x",
+            "--insecure",
+            "--rest",
+            f"127.0.0.1:{port}",
+            *private_net(),
+        )
+    assert busy.returncode == 1
+    assert "Traceback" not in busy.stderr
+    assert busy.stderr.strip().splitlines()[-1].startswith("wmds run: error: cannot serve REST")
+    missing = wmds("run", "--name", "x", "--data", "x", "--team-key", str(tmp_path / "nope"))
+    one_line_error(missing, 1, "does not exist")
+
+
+def test_an_unreachable_node_is_one_line_and_exit_1(wmds: Wmds) -> None:
+    url = f"http://127.0.0.1:{free_port()}"
+    result = wmds("get", "--node", url, "team", "/k")
+    one_line_error(result, 1, f"cannot reach node at {url}: is `wmds run` running?")
+
+
+def test_bad_arguments_in_a_real_process(wmds: Wmds) -> None:
+    one_line_error(wmds("run", "--name", "x", "--port", "99999"), 2, "--port")
+    one_line_error(wmds("put", "team", "/k", "{nope"), 2, "not valid JSON")
+
+
+def test_keygen_refuses_to_overwrite(wmds: Wmds, tmp_path: Path) -> None:
+    path = tmp_path / "k" / "team.key"
+    assert wmds("keygen", str(path)).returncode == 0
+    one_line_error(wmds("keygen", str(path)), 1, "already exists")
+    assert wmds("keygen", str(path), "--force").returncode == 0
+
+
+# -- in-process ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        ([], "required"),
+        (["frob"], "wmds: error: argument COMMAND: invalid choice"),
+        (["run"], "--name"),
+        (["run", "--name", "x", "--port", "0"], "port 0 is not in 1..65535"),
+        (["run", "--name", "x", "--topics", "Bad"], "lower-case"),
+        (["run", "--name", "x", "--rest", "somewhere"], "HOST:PORT"),
+        (["run", "--name", "x", "--budget", "fast"], "byte rate"),
+        (["run", "--name", "x", "--team-key", "f", "--insecure"], "not allowed with"),
+        (["run", "--name", "x", "--group", "1.2.3.4"], "not a multicast address"),
+        (["run", "--name", "x", "--iface", "0.0.0.0"], "unicast address of one interface"),
+        (["put", "team", "/k", "[1]"], "must be a JSON object"),
+        (["put", "team", "/k"], "required"),
+        (["get", "BAD", "k"], "lower-case"),
+        (["get", "team", "a//b"], "empty segment"),
+        (["keys", "team", "--prefix", "a b"], "may hold only"),
+        (["get", "--node", "no-such-dir", "team", "k"], "neither a URL"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(
+    argv: list[str],
+    fragment: str,
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert err.startswith("wmds") and ": error: " in err
+    assert fragment in err
+
+
+def test_help_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--help"]) == 0
+    assert "wmds run" in capsys.readouterr().out
+    assert main(["run", "--help"]) == 0
+    out = capsys.readouterr().out
+    for option in ("--name", "--rest", "--team-key", "--insecure", "--budget", "--topics"):
+        assert option in out
+    assert main(["get", "--help"]) == 0
+    assert "WMDS_NODE" in capsys.readouterr().out
+
+
+def test_where_clients_find_the_node(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert node_url(None, {}) == DEFAULT_URL
+    assert node_url("http://127.0.0.1:9/", {}) == "http://127.0.0.1:9"
+    assert node_url(None, {"WMDS_NODE": "http://127.0.0.1:8"}) == "http://127.0.0.1:8"
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "node.json").write_text(json.dumps({"rest": "http://127.0.0.1:7"}))
+    assert node_url(str(data), {}) == "http://127.0.0.1:7"
+    assert node_url(str(data / "node.json"), {}) == "http://127.0.0.1:7"
+    assert node_url(None, {"WMDS_NODE": str(data)}) == "http://127.0.0.1:7"
+    (tmp_path / "node.json").write_text(json.dumps({"rest": "http://127.0.0.1:6"}))
+    assert node_url(None, {}) == "http://127.0.0.1:6"
+
+
+def test_item_paths_keep_every_key_addressable() -> None:
+    assert item_path("team", "/nodes/o1/location") == "/api/v1/topics/team/items/nodes/o1/location"
+    assert item_path("team", "/a/./b/../c:d@e+f=g~h") == (
+        "/api/v1/topics/team/items/a/%2E/b/%2E%2E/c:d@e+f=g~h"
+    )

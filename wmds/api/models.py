@@ -1,0 +1,100 @@
+"""Pydantic models of the REST API: every request and response body, defined at module level.
+
+They are the OpenAPI schema's components (`/openapi.json`); `wmds.api.app` fills them from the
+node's state. Values appear as JSON objects in which bytes travel as ``{"$bytes": base64}``
+(`wmds.api.values`); dots as ``"node:counter"`` strings.
+"""
+
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from wmds.core.ids import TOPIC_MAX
+
+TOPIC_PATTERN = r"^[a-z][a-z0-9._-]*$"  # wmds.core.ids.check_topic
+
+DOT_DESCRIPTION = "The write event that made this version: 'node-id:counter'."
+VALUE_DESCRIPTION = (
+    'A JSON object; bytes inside it travel as {"$bytes": "<base64>"}. null for a tombstone.'
+)
+
+
+class ErrorBody(BaseModel):
+    """Every 4xx (and the unexpected 5xx) answer: one line that says what is wrong."""
+
+    error: str = Field(description="What is wrong with the request, and what is allowed.")
+
+
+class SyncState(BaseModel):
+    caught_up: bool = Field(description="True when this node holds everything the peer has.")
+    behind: int = Field(ge=0, description="Updates the peer has that this node may lack.")
+
+
+class PeerModel(BaseModel):
+    id: str
+    name: str
+    role: str
+    address: str = Field(description="The peer's unicast address, 'host:port'.")
+    last_heard_s: float = Field(ge=0, description="Seconds since anything was heard from it.")
+    sync: dict[str, SyncState] = Field(description="Sync state per topic both subscribe.")
+
+
+class NodeInfo(BaseModel):
+    id: str
+    name: str
+    role: str
+    insecure: bool = Field(description="True when datagrams are neither sealed nor checked.")
+    security: str = Field(description="One line about security; loud when insecure.")
+    topics: list[str] = Field(description="The topics this node holds.")
+    subscribe_all: bool = Field(description="True when every topic seen is stored.")
+    peers: list[PeerModel]
+    counters: dict[str, Any] = Field(description="Datagram counters (sent, received, dropped).")
+
+
+class TopicsBody(BaseModel):
+    topics: list[str]
+    subscribe_all: bool = Field(description="True when every topic seen is stored.")
+
+
+class KeysBody(BaseModel):
+    keys: list[str] = Field(description="Keys holding a value (not deleted), sorted.")
+
+
+class SiblingModel(BaseModel):
+    value: dict[str, Any] | None = Field(description=VALUE_DESCRIPTION)
+    dot: str = Field(description=DOT_DESCRIPTION)
+    tombstone: bool
+
+
+class ItemBody(BaseModel):
+    topic: str
+    key: str = Field(description="The tree key, with its leading '/'.")
+    value: dict[str, Any] | None = Field(
+        description="The winning version's value (null when the winner is a tombstone)."
+    )
+    dot: str = Field(description="The winning version's dot, 'node-id:counter'.")
+    tombstone: bool = Field(description="True when the winning version is a tombstone.")
+    siblings: list[SiblingModel] = Field(
+        description="Every version held, winner first; more than one means concurrent writes."
+    )
+
+
+class WatchEvent(BaseModel):
+    """One `data:` line of the watch stream."""
+
+    topic: str
+    key: str
+    value: dict[str, Any] | None = Field(description="The winning value; null when deleted.")
+    dot: str | None = Field(description="The winning version's dot; null if nothing is held.")
+    deleted: bool = Field(description="True when every version held is a tombstone.")
+    siblings: list[SiblingModel]
+    local: bool = Field(description="True for this node's own writes.")
+
+
+class SubscribeBody(BaseModel):
+    topic: str = Field(
+        description="The topic to subscribe to, e.g. 'team'.",
+        pattern=TOPIC_PATTERN,
+        min_length=1,
+        max_length=TOPIC_MAX,
+    )

@@ -1,0 +1,740 @@
+"""The `wmds` command: `wmds run` (a headless node serving the REST API), the REST clients
+`put`, `get`, `keys`, `rm`, `watch` and `status`, and `keygen`.
+
+It owns argument parsing and checking (bad arguments: one line on stderr, exit 2), the
+assembly of a node from its options (team key, sealer, node id, REST server, ``node.json``),
+signal handling of `run` (SIGINT, SIGTERM and SIGHUP stop it cleanly, exit 0), and the
+client side over HTTP with httpx. Runtime failures are one line on stderr and exit 1; no
+command prints a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+import json
+import logging
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+from urllib.parse import quote
+
+import httpx
+
+from wmds.core.errors import ValidationError, WmdsError
+from wmds.core.ids import check_key, check_prefix, check_topic, format_bytes
+
+ENV_NODE = "WMDS_NODE"
+ENV_DATA_DIR = "WMDS_DATA_DIR"
+NODE_FILE = "node.json"
+DEFAULT_REST = "127.0.0.1:47080"
+DEFAULT_URL = "http://127.0.0.1:47080"
+CLIENT_TIMEOUT = 10.0  # s for one request of a client command
+API = "/api/v1"
+
+EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+COMMANDS = ("run", "put", "get", "keys", "rm", "watch", "status", "keygen")
+
+DESCRIPTION = """\
+WMDS: the peer-to-peer world model data store of a human-robot team.
+
+`wmds run` starts a headless node that serves the REST API; the other commands are clients
+of a running node, through that API.
+"""
+
+EPILOG = f"""\
+clients find their node with --node URL|DIR, else ${ENV_NODE}, else ./{NODE_FILE}, else
+{DEFAULT_URL}. Keys are tree paths (/nodes/o1/location; the leading '/' may be left out);
+values are JSON objects, with bytes as {{"$bytes": "<base64>"}}.
+
+exit status: 0 done, 1 failed (one line on stderr), 2 bad command line.
+
+example:
+  wmds keygen team.key
+  wmds run --name op1 --data op1 --team-key team.key --rest 127.0.0.1:0 &
+  wmds put --node op1 team /nodes/o1/location '{{"x": 1.5, "y": 2.0}}'
+  wmds get --node op1 team /nodes/o1/location
+  wmds status --node op1
+"""
+
+NODE_HELP = (
+    "the node to talk to: its REST URL (http://HOST:PORT), or its data directory or node.json"
+    f" file (written by `wmds run`). Default: ${ENV_NODE} (same forms), else ./{NODE_FILE},"
+    f" else {DEFAULT_URL}"
+)
+
+
+class UsageError(Exception):
+    """A bad command line: exit 2."""
+
+
+class CommandError(Exception):
+    """A command that cannot be done (node unreachable, key absent, ...): exit 1."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument errors are one line, raised (not printed with the whole usage and exited)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see `{self.prog} --help`)")
+
+
+def _fail(prog: str, message: str) -> None:
+    print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
+
+
+# -- argument types ---------------------------------------------------------------------------
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port {port} is not in 1..65535")
+    return port
+
+
+def _budget(text: str) -> int:
+    """Bytes per second: an integer, optionally with k (1000) or M (1000000)."""
+    scale = 1
+    body = text.strip()
+    if body[-1:] in ("k", "K"):
+        scale, body = 1000, body[:-1]
+    elif body[-1:] == "M":
+        scale, body = 1_000_000, body[:-1]
+    try:
+        value = round(float(body) * scale)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a byte rate (e.g. 250000, 250k or 1M)"
+        ) from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"the send budget must be positive, got {text!r}")
+    return value
+
+
+def _topics(text: str) -> frozenset[str] | None:
+    if text.strip() == "all":
+        return None
+    topics = [part.strip() for part in text.split(",") if part.strip()]
+    if not topics:
+        raise argparse.ArgumentTypeError("give topics as t1,t2 or 'all'")
+    for topic in topics:
+        try:
+            check_topic(topic)
+        except ValidationError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return frozenset(topics)
+
+
+def _rest(text: str) -> tuple[str, int]:
+    """HOST:PORT, [IPv6]:PORT, or PORT alone (on 127.0.0.1); port 0 picks a free one."""
+    host, sep, port_text = text.rpartition(":")
+    if not sep:
+        host, port_text = "127.0.0.1", text
+    host = host.strip("[]") or "127.0.0.1"
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:47080, or 127.0.0.1:0 for any port)"
+        ) from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"REST port {port} is not in 0..65535")
+    return host, port
+
+
+def _topic(text: str) -> str:
+    try:
+        return check_topic(text)
+    except ValidationError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _key(text: str) -> str:
+    """A key, with or without its leading '/'."""
+    key = text if text.startswith("/") else "/" + text
+    try:
+        return check_key(key)
+    except ValidationError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _prefix(text: str) -> str:
+    prefix = text if text.startswith("/") else "/" + text
+    try:
+        return check_prefix(prefix)
+    except ValidationError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+# -- the parser -------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="wmds",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    run = commands.add_parser(
+        "run",
+        help="run a headless node serving the REST API",
+        description="Run a headless node. It prints `REST http://HOST:PORT` on stdout once it"
+        f" serves, writes DIR/{NODE_FILE} (id, name, REST URL), and stops cleanly on SIGINT,"
+        " SIGTERM or SIGHUP.",
+    )
+    run.add_argument("--name", required=True, help="the node's name, e.g. operator-1 or mapper")
+    run.add_argument("--role", default="", help="its role, e.g. operator, commander, robot")
+    run.add_argument(
+        "--data",
+        metavar="DIR",
+        help=f"its data directory (node id, SQLite store, nonce counter, {NODE_FILE});"
+        f" default ${ENV_DATA_DIR}/NAME, else ~/.local/share/wmds/NAME",
+    )
+    run.add_argument(
+        "--topics",
+        type=_topics,
+        default=None,
+        metavar="t1,t2|all",
+        help="topics to store and relay (default: all topics seen)",
+    )
+    run.add_argument(
+        "--iface",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="address of the interface all datagrams use (default 127.0.0.1: this machine)",
+    )
+    run.add_argument(
+        "--group",
+        default="239.255.70.70",
+        metavar="ADDR",
+        help="multicast group (default 239.255.70.70)",
+    )
+    run.add_argument("--port", type=_port, default=47070, help="multicast port (default 47070)")
+    run.add_argument(
+        "--rest",
+        type=_rest,
+        default=_rest(DEFAULT_REST),
+        metavar="HOST:PORT",
+        help=f"where to serve the REST API (default {DEFAULT_REST}; port 0: any free port)",
+    )
+    security = run.add_mutually_exclusive_group()
+    security.add_argument(
+        "--team-key",
+        metavar="FILE",
+        help="the team key file (default $WMDS_TEAM_KEY_FILE, else the default location,"
+        " ~/.config/wmds/team.key, created on first use)",
+    )
+    security.add_argument(
+        "--insecure",
+        action="store_true",
+        help="send datagrams unencrypted and unauthenticated (anyone on the network can read"
+        " and change the world model)",
+    )
+    run.add_argument(
+        "--budget",
+        type=_budget,
+        default=250_000,
+        metavar="BYTES_PER_S",
+        help="send budget for catch-up and large values, bytes/s (default 250k; k and M work)",
+    )
+    run.add_argument("-v", "--verbose", action="store_true", help="log the node's activity")
+    run.set_defaults(handler=cmd_run)
+
+    def client(name: str, help_text: str, handler: Callable[[argparse.Namespace], int]) -> Any:
+        sub = commands.add_parser(
+            name, help=help_text, description=help_text[0].upper() + help_text[1:] + "."
+        )
+        sub.add_argument("--node", metavar="URL|DIR", help=NODE_HELP)
+        sub.set_defaults(handler=handler)
+        return sub
+
+    put = client("put", "write a value (a JSON object) at a key", cmd_put)
+    put.add_argument("topic", type=_topic, metavar="TOPIC")
+    put.add_argument("key", type=_key, metavar="KEY", help="e.g. /nodes/o1/location")
+    put.add_argument(
+        "value",
+        metavar="JSON",
+        help='a JSON object, e.g. \'{"x": 1.5}\' (bytes as {"$bytes": "<base64>"}); - reads stdin',
+    )
+    put.add_argument("--json", action="store_true", help="print the stored item as JSON")
+
+    get = client("get", "print the value of a key", cmd_get)
+    get.add_argument("topic", type=_topic, metavar="TOPIC")
+    get.add_argument("key", type=_key, metavar="KEY", help="e.g. /nodes/o1/location")
+    get.add_argument(
+        "--json", action="store_true", help="print the whole item: value, dot and siblings"
+    )
+
+    keys = client("keys", "list the keys of a topic", cmd_keys)
+    keys.add_argument("topic", type=_topic, metavar="TOPIC")
+    keys.add_argument("--prefix", type=_prefix, default="/", help="a key subtree, e.g. /nodes")
+    keys.add_argument("--json", action="store_true", help="print a JSON list")
+
+    rm = client("rm", "delete a key", cmd_rm)
+    rm.add_argument("topic", type=_topic, metavar="TOPIC")
+    rm.add_argument("key", type=_key, metavar="KEY", help="e.g. /nodes/o1/location")
+
+    watch = client("watch", "print one JSON line per change until Ctrl-C", cmd_watch)
+    watch.add_argument("topic", type=_topic, metavar="TOPIC")
+    watch.add_argument("--prefix", type=_prefix, default="/", help="a key subtree, e.g. /nodes")
+
+    status = client("status", "show the node, its peers and sync state, and counters", cmd_status)
+    status.add_argument("--json", action="store_true", help="print the node's state as JSON")
+
+    keygen = commands.add_parser(
+        "keygen",
+        help="write a new team key file",
+        description="Write a new random team key to FILE (mode 0600); copy it to every"
+        " teammate and start nodes with --team-key FILE.",
+    )
+    keygen.add_argument("file", metavar="FILE")
+    keygen.add_argument("--force", action="store_true", help="overwrite an existing key file")
+    keygen.set_defaults(handler=cmd_keygen)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the `wmds` command line; returns the exit status (0, 1 runtime, 2 usage)."""
+    parser = build_parser()
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    prog = "wmds"
+    if args_list and args_list[0] in COMMANDS:
+        prog = f"wmds {args_list[0]}"
+    try:
+        args = parser.parse_args(args_list)
+    except UsageError as exc:
+        _fail(prog, str(exc))
+        return EXIT_USAGE
+    except SystemExit as exc:  # --help
+        return exc.code if isinstance(exc.code, int) else EXIT_OK
+    prog = f"wmds {args.command}"
+    try:
+        handler: Callable[[argparse.Namespace], int] = args.handler
+        return handler(args)
+    except UsageError as exc:
+        _fail(prog, str(exc))
+        return EXIT_USAGE
+    except BrokenPipeError:  # `wmds watch ... | head -1`: the reader is gone, nothing to say
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+    except (CommandError, WmdsError, OSError) as exc:
+        _fail(prog, str(exc) or type(exc).__name__)
+        return EXIT_FAIL
+    except KeyboardInterrupt:
+        return EXIT_OK if args.command == "watch" else 130
+
+
+# -- wmds run ---------------------------------------------------------------------------------
+
+
+def default_data_dir(name: str, env: dict[str, str] | None = None) -> Path:
+    from wmds.aio.config import slug
+
+    env = dict(os.environ) if env is None else env
+    base = env.get(ENV_DATA_DIR)
+    if base:
+        return Path(base).expanduser() / slug(name)
+    xdg = env.get("XDG_DATA_HOME")
+    root = Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".local" / "share"
+    return root / "wmds" / slug(name)
+
+
+def claim_node_id(data_dir: Path, name: str) -> str:
+    """The node id of `data_dir`: the one its store holds, else a new one, claimed now.
+
+    The sealer seals as the node id, and a `NodeConfig` takes the sealer ready made, so the
+    id must be known before the node starts: claiming it here is what `Node.start` would do.
+    """
+    from wmds.aio.config import DB_NAME, new_node_id
+    from wmds.storage import SqliteStorage
+
+    try:
+        data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CommandError(
+            f"cannot create data directory {data_dir}: {exc.strerror or exc}"
+            " (give a directory this user can write with --data)"
+        ) from None
+    if not data_dir.is_dir():
+        raise CommandError(f"data directory {data_dir} exists but is not a directory")
+    with SqliteStorage(data_dir / DB_NAME) as storage:
+        if storage.node_id is None:
+            storage.claim_node_id(new_node_id(name))
+        node_id = storage.node_id
+    assert node_id is not None
+    return node_id
+
+
+def write_node_file(path: Path, info: dict[str, Any]) -> None:
+    """Write `info` as JSON to `path` whole or not at all."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from wmds.aio import NodeConfig
+    from wmds.aio.errors import NodeError
+
+    data_dir = Path(args.data).expanduser() if args.data else default_data_dir(args.name)
+    try:
+        config = NodeConfig(
+            name=args.name,
+            role=args.role,
+            data_dir=data_dir,
+            topics=args.topics,
+            iface=args.iface,
+            group=args.group,
+            port=args.port,
+            budget=args.budget,
+        )
+    except (NodeError, ValidationError) as exc:
+        raise UsageError(str(exc)) from None
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="wmds run: %(message)s",
+        stream=sys.stderr,
+    )
+    return asyncio.run(_run(args, config))
+
+
+async def _run(args: argparse.Namespace, config: Any) -> int:
+    from wmds.aio import Node
+    from wmds.api import RestServer, create_app
+    from wmds.security import make_sealer, resolve_team_key
+
+    resolved = resolve_team_key(args.team_key, args.insecure)
+    print(f"wmds run: {resolved.message}", file=sys.stderr, flush=True)  # loud when insecure
+    if resolved.warning:
+        print(f"wmds run: warning: {resolved.warning}", file=sys.stderr, flush=True)
+    node_id = claim_node_id(config.data_dir, config.name)
+    sealer, nonces = make_sealer(resolved, node_id, config.data_dir)
+    config = dataclasses.replace(config, sealer=sealer)
+
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    handled = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
+    for signum in handled:
+        loop.add_signal_handler(signum, stop.set)
+    try:
+        async with Node(config) as node:
+            host, port = args.rest
+            server = RestServer(create_app(node), host, port)
+            await server.start()
+            try:
+                write_node_file(
+                    config.data_dir / NODE_FILE,
+                    {
+                        "id": node.node_id,
+                        "name": node.name,
+                        "role": node.role,
+                        "rest": server.url,
+                        "pid": os.getpid(),
+                        "insecure": node.insecure,
+                        "data_dir": str(config.data_dir.resolve()),
+                        "group": f"{config.group}:{config.port}",
+                        "iface": config.iface,
+                    },
+                )
+                topics = ",".join(sorted(config.topics)) if config.topics is not None else "all"
+                print(
+                    f"wmds run: node {node.node_id} ({node.name}) up: topics {topics}, group"
+                    f" {config.group}:{config.port} via {config.iface}, data {config.data_dir}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                print(f"REST {server.url}", flush=True)
+                waiter = asyncio.ensure_future(stop.wait())
+                served = asyncio.ensure_future(server.wait())
+                await asyncio.wait({waiter, served}, return_when=asyncio.FIRST_COMPLETED)
+                waiter.cancel()
+                if served.done() and not stop.is_set():
+                    problem = served.exception() if not served.cancelled() else None
+                    raise CommandError(f"the REST server stopped unexpectedly: {problem!r}")
+                served.cancel()
+            finally:
+                await server.stop()
+    finally:
+        for signum in handled:
+            loop.remove_signal_handler(signum)
+        if nonces is not None:
+            nonces.close()
+    print("wmds run: stopped", file=sys.stderr, flush=True)
+    return EXIT_OK
+
+
+# -- the client commands -------------------------------------------------------------------
+
+
+def _url_from_file(path: Path) -> str:
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"cannot read the node's REST URL from {path}: {exc}") from None
+    url = info.get("rest") if isinstance(info, dict) else None
+    if not isinstance(url, str) or not url.startswith(("http://", "https://")):
+        raise UsageError(f"{path} holds no REST URL (it should be written by `wmds run`)")
+    return url
+
+
+def node_url(option: str | None, env: dict[str, str] | None = None) -> str:
+    """The REST URL a client talks to (see `NODE_HELP` for the order)."""
+    env = dict(os.environ) if env is None else env
+    choice = option or env.get(ENV_NODE) or None
+    if choice is None:
+        local = Path(NODE_FILE)
+        return _url_from_file(local) if local.is_file() else DEFAULT_URL
+    if choice.startswith(("http://", "https://")):
+        return choice.rstrip("/")
+    path = Path(choice).expanduser()
+    if path.is_dir():
+        path = path / NODE_FILE
+    if path.is_file():
+        return _url_from_file(path)
+    raise UsageError(
+        f"--node {choice!r} is neither a URL (http://HOST:PORT) nor a data directory or"
+        f" {NODE_FILE} file of `wmds run`"
+    )
+
+
+def item_path(topic: str, key: str) -> str:
+    """The URL path of an item; '.' and '..' segments are encoded, or clients drop them."""
+    segments = []
+    for segment in key.lstrip("/").split("/"):
+        if segment in (".", ".."):
+            segments.append(segment.replace(".", "%2E"))
+        else:
+            segments.append(quote(segment, safe="._-~:@+="))
+    return f"{API}/topics/{quote(topic, safe='')}/items/" + "/".join(segments)
+
+
+class Client:
+    """A few calls to one node's REST API; every failure is a `CommandError` line."""
+
+    def __init__(self, url: str, timeout: float = CLIENT_TIMEOUT) -> None:
+        self.url = url
+        self._http = httpx.Client(base_url=url, timeout=timeout)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextlib.contextmanager
+    def _errors(self) -> Iterator[None]:
+        try:
+            yield
+        except httpx.ConnectError:
+            raise CommandError(f"cannot reach node at {self.url}: is `wmds run` running?") from None
+        except httpx.TimeoutException:
+            raise CommandError(f"node at {self.url} did not answer in time") from None
+        except httpx.HTTPError as exc:
+            raise CommandError(f"talking to node at {self.url} failed: {exc}") from None
+
+    def request(self, method: str, path: str, body: Any = None) -> Any:
+        with self._errors():
+            if body is None:
+                response = self._http.request(method, path)
+            else:
+                response = self._http.request(method, path, json=body)
+        return self._answer(response)
+
+    def _answer(self, response: httpx.Response) -> Any:
+        try:
+            data = response.json()
+        except ValueError:
+            data = None
+        if response.status_code >= 400:
+            message = data.get("error") if isinstance(data, dict) else None
+            if not isinstance(message, str):
+                message = f"node at {self.url} answered {response.status_code}"
+            raise CommandError(message)
+        if data is None:
+            raise CommandError(f"node at {self.url} answered something that is not JSON")
+        return data
+
+    def stream_events(self, path: str) -> Iterator[dict[str, Any]]:
+        """The `data:` events of a server-sent event stream, decoded."""
+        with (
+            self._errors(),
+            self._http.stream(
+                "GET", path, timeout=httpx.Timeout(CLIENT_TIMEOUT, read=None)
+            ) as response,
+        ):
+            if response.status_code >= 400:
+                response.read()
+                self._answer(response)
+            lines: list[str] = []
+            for line in response.iter_lines():
+                if line.startswith(":"):
+                    continue
+                if line == "":
+                    if lines:
+                        yield json.loads("\n".join(lines))
+                        lines = []
+                    continue
+                field, _, value = line.partition(":")
+                if field == "data":
+                    lines.append(value[1:] if value.startswith(" ") else value)
+
+
+def _dump(data: Any, *, pretty: bool = False) -> str:
+    if pretty:
+        return json.dumps(data, indent=2, ensure_ascii=False)
+    return json.dumps(data, separators=(",", ":"), ensure_ascii=False)
+
+
+def _read_value(text: str) -> dict[str, Any]:
+    if text == "-":
+        text = sys.stdin.read()
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise UsageError(f"JSON argument is not valid JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise UsageError(
+            f"JSON argument must be a JSON object ({{...}}), not {type(value).__name__}"
+        )
+    return value
+
+
+def cmd_put(args: argparse.Namespace) -> int:
+    value = _read_value(args.value)
+    with Client(node_url(args.node)) as client:
+        item = client.request("PUT", item_path(args.topic, args.key), value)
+    if args.json:
+        print(_dump(item), flush=True)
+    else:
+        print(f"{args.topic} {item['key']} = {item['dot']}", flush=True)
+    return EXIT_OK
+
+
+def cmd_get(args: argparse.Namespace) -> int:
+    with Client(node_url(args.node)) as client:
+        item = client.request("GET", item_path(args.topic, args.key))
+    if args.json:
+        print(_dump(item), flush=True)
+        return EXIT_OK
+    print(_dump(item["value"]), flush=True)
+    siblings = item.get("siblings") or []
+    if len(siblings) > 1:
+        print(
+            f"wmds get: note: {len(siblings)} concurrent versions of {item['key']} are held;"
+            " --json shows them all",
+            file=sys.stderr,
+        )
+    return EXIT_OK
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    with Client(node_url(args.node)) as client:
+        path = f"{API}/topics/{quote(args.topic, safe='')}/keys"
+        keys = client.request("GET", f"{path}?prefix={quote(args.prefix, safe='/')}")["keys"]
+    if args.json:
+        print(_dump(keys), flush=True)
+    else:
+        for key in keys:
+            print(key)
+        sys.stdout.flush()
+    return EXIT_OK
+
+
+def cmd_rm(args: argparse.Namespace) -> int:
+    with Client(node_url(args.node)) as client:
+        item = client.request("DELETE", item_path(args.topic, args.key))
+    print(f"{args.topic} {item['key']} deleted ({item['dot']})", flush=True)
+    return EXIT_OK
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    path = f"{API}/topics/{quote(args.topic, safe='')}/watch?prefix={quote(args.prefix, safe='/')}"
+    with Client(node_url(args.node)) as client:
+        for event in client.stream_events(path):
+            print(_dump(event), flush=True)
+    raise CommandError(f"the node at {client.url} ended the watch (it is stopping)")
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    with Client(node_url(args.node)) as client:
+        info = client.request("GET", f"{API}/node")
+    if args.json:
+        print(_dump(info, pretty=True), flush=True)
+    else:
+        print(format_status(info, client.url), flush=True)
+    return EXIT_OK
+
+
+def format_status(info: dict[str, Any], url: str) -> str:
+    """A readable summary of `GET /api/v1/node`."""
+    lines = []
+    if info.get("insecure"):
+        lines.append(f"!!! {info.get('security', 'INSECURE')} !!!")
+    role = f", role {info['role']}" if info.get("role") else ""
+    lines.append(f"node      {info['id']} ({info['name']}{role}) at {url}")
+    if not info.get("insecure"):
+        lines.append(f"security  {info.get('security', '')}")
+    topics = ", ".join(info.get("topics") or []) or "none yet"
+    every = " (storing every topic seen)" if info.get("subscribe_all") else ""
+    lines.append(f"topics    {topics}{every}")
+    peers = info.get("peers") or []
+    lines.append(f"peers     {len(peers)}")
+    for peer in peers:
+        role = f" ({peer['role']})" if peer.get("role") else ""
+        sync = []
+        for topic, state in sorted((peer.get("sync") or {}).items()):
+            behind = state.get("behind", 0)
+            if state.get("caught_up"):
+                sync.append(f"{topic} caught up")
+            else:
+                sync.append(f"{topic} behind {behind}" if behind else f"{topic} syncing")
+        lines.append(
+            f"  {peer['id']}  {peer['name']}{role}  {peer['address']}"
+            f"  heard {peer['last_heard_s']:.1f} s ago  {', '.join(sync) or 'no common topic'}"
+        )
+    counters = info.get("counters") or {}
+    sent, received = counters.get("datagrams_sent", 0), counters.get("datagrams_received", 0)
+    lines.append(
+        f"traffic   sent {sent} datagrams ({format_bytes(int(counters.get('bytes_sent', 0)))}),"
+        f" received {received} ({format_bytes(int(counters.get('bytes_received', 0)))})"
+    )
+    for name in ("dropped", "refused", "errors"):
+        group = counters.get(name) or {}
+        if isinstance(group, dict) and group:
+            parts = ", ".join(f"{reason} {count}" for reason, count in sorted(group.items()))
+            lines.append(f"{name:<9} {parts}")
+    if info.get("insecure"):
+        lines.append("!!! INSECURE: run nodes with a team key (wmds keygen FILE) !!!")
+    return "\n".join(lines)
+
+
+# -- wmds keygen ------------------------------------------------------------------------------
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from wmds.security import generate_key_file, key_id
+
+    path = Path(args.file).expanduser()
+    key = generate_key_file(path, force=args.force)
+    print(
+        f"wrote team key {path} (id {key_id(key).hex()}): copy it to every teammate and run"
+        f" `wmds run --team-key {path} ...`",
+        flush=True,
+    )
+    return EXIT_OK
