@@ -1,0 +1,1 @@
+"""Tests of live nodes in Linux network namespaces (root only)."""
