@@ -41,6 +41,8 @@ async def test_node_info(client: httpx.AsyncClient, node: Node) -> None:
     info = response.json()
     assert info["id"] == node.node_id
     assert info["name"] == "alpha"
+    host, port = node.unicast_address
+    assert info["address"] == f"{host}:{port}"
     assert info["insecure"] is True
     assert "INSECURE" in info["security"]
     assert info["topics"] == ["pois", "team"]

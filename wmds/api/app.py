@@ -349,6 +349,7 @@ def create_app(
             "id": node.node_id,
             "name": node.name,
             "role": node.role,
+            "address": "{}:{}".format(*node.unicast_address),
             "insecure": bool(node.insecure),
             "security": security_line(node),
             "topics": sorted(node.topics),

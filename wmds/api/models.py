@@ -43,6 +43,7 @@ class NodeInfo(BaseModel):
     id: str
     name: str
     role: str
+    address: str = Field(description="The unicast address (HOST:PORT) peers send catch-up to.")
     insecure: bool = Field(description="True when datagrams are neither sealed nor checked.")
     security: str = Field(description="One line about security; loud when insecure.")
     topics: list[str] = Field(description="The topics this node holds.")
