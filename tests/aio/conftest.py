@@ -1,12 +1,10 @@
 """Fixtures of the live node tests: a private multicast group and port per test, a factory
-of started nodes (stopped at teardown), and `eventually` to wait for a condition."""
+of started nodes (stopped at teardown)."""
 
 from __future__ import annotations
 
-import asyncio
 import random
-import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -65,14 +63,3 @@ async def make_node(tmp_path: Path, net: Net) -> AsyncIterator[MakeNode]:
     yield make
     for node in nodes:
         await node.stop()
-
-
-async def eventually(
-    condition: Callable[[], object], timeout: float = 5.0, what: str = "condition"
-) -> None:
-    """Wait until `condition()` is true, polling every 20 ms; fail after `timeout` s."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not reached within {timeout} s")
-        await asyncio.sleep(0.02)

@@ -11,7 +11,8 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from tests.aio.conftest import MakeNode, Net, eventually, node_config
+from tests.aio.conftest import MakeNode, Net, node_config
+from tests.helpers import eventually
 from wmds.aio import Node, NodeConfig, NodeError, PlainSealer, SyncStatus, Watch
 from wmds.aio.sealing import DatagramSealer, SealerFactory, SealFailure, drop_reason
 from wmds.core import KeyChanged, NotSubscribedError, ValidationError

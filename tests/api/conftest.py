@@ -1,12 +1,9 @@
 """Fixtures of the REST API tests: real nodes on a private multicast group and port per test,
-the app over a node (through `httpx.ASGITransport`, or served by uvicorn on 127.0.0.1), and
-`eventually` to wait for replication."""
+and the app over a node (through `httpx.ASGITransport`, or served by uvicorn on 127.0.0.1)."""
 
 from __future__ import annotations
 
-import asyncio
 import random
-import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,14 +77,3 @@ async def served(node: Node) -> AsyncIterator[RestServer]:
     """The app over `node`, served by uvicorn on 127.0.0.1 (a free port), keep-alive 0.2 s."""
     async with RestServer(create_app(node, keepalive=0.2), "127.0.0.1", 0) as server:
         yield server
-
-
-async def eventually(
-    condition: Callable[[], object], timeout: float = 5.0, what: str = "condition"
-) -> None:
-    """Wait until `condition()` is true, polling every 20 ms; fail after `timeout` s."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not reached within {timeout} s")
-        await asyncio.sleep(0.02)

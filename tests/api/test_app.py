@@ -16,7 +16,8 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.api.conftest import MakeNode, eventually
+from tests.api.conftest import MakeNode
+from tests.helpers import eventually
 from wmds.aio import Node
 from wmds.api import RestError, RestServer, create_app
 

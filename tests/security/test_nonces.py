@@ -3,15 +3,11 @@
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.helpers import run_and_kill
 from wmds.security import COUNTER_MAX, FileNonceSource, MemoryNonceSource, NonceError
 
 DRAWER = Path(__file__).with_name("nonce_drawer.py")
@@ -123,43 +119,7 @@ def test_closed_file_source_refuses(tmp_path: Path) -> None:
 
 
 def _draw_and_kill(path: Path, block: int, kill_after: int) -> list[int]:
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.Popen(
-        [sys.executable, str(DRAWER), str(path), str(block)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    watchdog = threading.Timer(20.0, proc.kill)
-    watchdog.start()
-    lines: list[str] = []
-    try:
-        assert proc.stdout is not None
-        while len(lines) < kill_after:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-        if len(lines) < kill_after:
-            proc.wait()
-            errors = proc.stderr.read() if proc.stderr is not None else ""
-            pytest.fail(f"drawer stopped after {len(lines)} lines: {errors}")
-        time.sleep(0.002)
-        os.kill(proc.pid, signal.SIGKILL)
-        lines.extend(proc.stdout.readlines())
-        proc.wait()
-    finally:
-        watchdog.cancel()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
-    assert proc.returncode == -signal.SIGKILL
+    lines = run_and_kill([str(DRAWER), str(path), str(block)], kill_after, 0.002, timeout=20.0)
     return [int(line) for line in lines if line.endswith("\n")]
 
 

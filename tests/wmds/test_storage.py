@@ -7,15 +7,9 @@ never be reused, even when the writer is killed with SIGKILL in the middle of a 
 
 from __future__ import annotations
 
-import os
 import random
-import signal
 import sqlite3
-import subprocess
-import sys
 import tempfile
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.helpers import run_and_kill
 from tests.wmds.strategies import small_keys, values
 from wmds.core import Dot, Knowledge, Record, Replica, ReplicaConfig
 from wmds.storage import SCHEMA_VERSION, SqliteStorage, StorageError, open_replica, persist
@@ -527,43 +522,7 @@ def _run_and_kill(
 ) -> list[tuple[int, int]]:
     """Start the writer, read `kill_after` lines, wait `delay` s and SIGKILL it (mid-burst);
     return every (counter, i) it printed."""
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.Popen(
-        [sys.executable, str(WRITER), str(path), str(run), synchronous],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    watchdog = threading.Timer(30.0, proc.kill)
-    watchdog.start()
-    lines: list[str] = []
-    try:
-        assert proc.stdout is not None
-        while len(lines) < kill_after:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-        if len(lines) < kill_after:
-            proc.wait()
-            errors = proc.stderr.read() if proc.stderr is not None else ""
-            pytest.fail(f"writer stopped after {len(lines)} lines: {errors}")
-        time.sleep(delay)
-        os.kill(proc.pid, signal.SIGKILL)
-        lines.extend(proc.stdout.readlines())  # what it printed before it died
-        proc.wait()
-    finally:
-        watchdog.cancel()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
-    assert proc.returncode == -signal.SIGKILL
+    lines = run_and_kill([str(WRITER), str(path), str(run), synchronous], kill_after, delay)
     printed = []
     for line in lines:
         if line.endswith("\n"):  # a line cut by the kill names nothing

@@ -1,0 +1,72 @@
+"""Small helpers shared by test packages: waiting for a condition, killing a subprocess mid-run."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+async def eventually(
+    condition: Callable[[], object], timeout: float = 5.0, what: str = "condition"
+) -> None:
+    """Wait until `condition()` is true, polling every 20 ms; fail after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} not reached within {timeout} s")
+        await asyncio.sleep(0.02)
+
+
+def run_and_kill(
+    args: list[str], kill_after: int, delay: float, timeout: float = 30.0
+) -> list[str]:
+    """Run `python ARGS...`, read `kill_after` lines of its stdout, wait `delay` s, SIGKILL it
+    (mid-burst) and return every line it printed before it died."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen(
+        [sys.executable, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    watchdog = threading.Timer(timeout, proc.kill)
+    watchdog.start()
+    lines: list[str] = []
+    try:
+        assert proc.stdout is not None
+        while len(lines) < kill_after:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+        if len(lines) < kill_after:
+            proc.wait()
+            errors = proc.stderr.read() if proc.stderr is not None else ""
+            pytest.fail(f"{args[0]} stopped after {len(lines)} lines: {errors}")
+        time.sleep(delay)
+        os.kill(proc.pid, signal.SIGKILL)
+        lines.extend(proc.stdout.readlines())  # what it printed before it died
+        proc.wait()
+    finally:
+        watchdog.cancel()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
+    assert proc.returncode == -signal.SIGKILL, f"{args[0]} exited {proc.returncode}"
+    return lines
