@@ -462,3 +462,15 @@ def test_a_big_catch_up_does_not_hold_back_an_alert_catch_up() -> None:
     assert len(b.keys("map")) < 1000  # the map answer is still flowing...
     assert alert_after < 1.6  # ...and the alert came within one beacon round and a few 100 ms
     assert net.run_until_true(lambda: len(b.keys("map")) == 2000, 30.0)
+
+
+def test_live_updates_from_a_peer_do_not_make_us_look_behind_it() -> None:
+    net, (a, b) = team("a", "b", beacon_interval=10.0)
+    net.run_for(12.0)  # beacons exchanged; the next ones are ~10 s away
+    for i in range(5):
+        a.put(T, f"/k/{i}", {"i": i}, net.now)
+    net.kick("a")
+    net.run_for(0.1)
+    assert len(b.keys(T)) == 5
+    peer = next(p for p in b.peers() if p.node_id == "a")
+    assert b.sync_state(peer, T) == (True, 0)  # a's beacon predates its writes

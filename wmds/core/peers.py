@@ -20,14 +20,20 @@ class PeerInfo:
     topics: dict[str, TopicDigest] = field(default_factory=dict)
 
     def sync_state(self, topic: str, mine: Knowledge) -> tuple[bool, int]:
-        """(caught up, how many updates the peer has that we may lack) for one topic."""
+        """(caught up, how many updates the peer has that we may lack) for one topic.
+
+        From the peer's last beacon: equal digests are caught up; a peer that announced more
+        dots than we know is ahead by the difference (at least 1 when the counts are equal but
+        the sets differ). One that announced fewer is not ahead: its beacon is older than the
+        live updates we have had from it since, or it is the one catching up.
+        """
         digest = self.topics.get(topic)
         if digest is None:
             return True, 0
         count, hash_ = mine.digest()
-        if hash_ == digest.hash:
+        if hash_ == digest.hash or digest.count < count:
             return True, 0
-        return False, max(0, digest.count - count)
+        return False, max(1, digest.count - count)
 
 
 class PeerTable:
