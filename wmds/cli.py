@@ -352,32 +352,6 @@ def default_data_dir(name: str, env: dict[str, str] | None = None) -> Path:
     return root / "wmds" / slug(name)
 
 
-def claim_node_id(data_dir: Path, name: str) -> str:
-    """The node id of `data_dir`: the one its store holds, else a new one, claimed now.
-
-    The sealer seals as the node id, and a `NodeConfig` takes the sealer ready made, so the
-    id must be known before the node starts: claiming it here is what `Node.start` would do.
-    """
-    from wmds.aio.config import DB_NAME, new_node_id
-    from wmds.storage import SqliteStorage
-
-    try:
-        data_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CommandError(
-            f"cannot create data directory {data_dir}: {exc.strerror or exc}"
-            " (give a directory this user can write with --data)"
-        ) from None
-    if not data_dir.is_dir():
-        raise CommandError(f"data directory {data_dir} exists but is not a directory")
-    with SqliteStorage(data_dir / DB_NAME) as storage:
-        if storage.node_id is None:
-            storage.claim_node_id(new_node_id(name))
-        node_id = storage.node_id
-    assert node_id is not None
-    return node_id
-
-
 def write_node_file(path: Path, info: dict[str, Any]) -> None:
     """Write `info` as JSON to `path` whole or not at all."""
     tmp = path.with_name(f".{path.name}.tmp")
@@ -420,9 +394,10 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
     print(f"wmds run: {resolved.message}", file=sys.stderr, flush=True)  # loud when insecure
     if resolved.warning:
         print(f"wmds run: warning: {resolved.warning}", file=sys.stderr, flush=True)
-    node_id = claim_node_id(config.data_dir, config.name)
-    sealer, nonces = make_sealer(resolved, node_id, config.data_dir)
-    config = dataclasses.replace(config, sealer=sealer)
+    # The node calls this at start, once its id is known, and closes the nonce file at stop.
+    config = dataclasses.replace(
+        config, sealer=lambda node_id, data_dir: make_sealer(resolved, node_id, data_dir)
+    )
 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
@@ -470,8 +445,6 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
     finally:
         for signum in handled:
             loop.remove_signal_handler(signum)
-        if nonces is not None:
-            nonces.close()
     print("wmds run: stopped", file=sys.stderr, flush=True)
     return EXIT_OK
 

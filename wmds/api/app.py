@@ -137,7 +137,7 @@ def security_line(node: Node) -> str:
     """The status line of the node's sealer (`wmds.security`): loud when insecure."""
     if node.insecure:
         return INSECURE_WARNING
-    status = getattr(node.config.sealer, "status", None)
+    status = getattr(node.sealer, "status", None)
     return status if isinstance(status, str) and status else "sealed with the team key"
 
 
