@@ -1,0 +1,634 @@
+"""Live benchmarks of WMDS nodes against eclipse-zenoh, between real processes on 127.0.0.1.
+
+``python bench/bench_live.py [--quick] [--insecure]`` prints progress to stderr and, as its
+last line, one JSON object of the figures measured (see docs/performance.md and issue 3, §7).
+
+Method (also stated in the "method" key of the output):
+
+- latency: clocks of two processes are not comparable, so a pinger process puts a ping and
+  an echo process, whose watcher (subscriber) sees it, at once puts an echo that the pinger
+  watches; latency = round trip / 2. Pings go out one at a time at a low rate.
+- ingest: a burst of N small records (distinct keys) from one process to another; the time is
+  from the first put until the sender sees the receiver's acknowledgement that it has seen
+  all N (so it includes one extra one-way hop). Ours writes with `put_many` in batches.
+- idle: 10 of our nodes in 2 processes, after they all discovered each other, bytes sent per
+  node per second from `node.counters()["bytes_sent"]`, beacon interval 1 s.
+
+Our nodes are sealed with the real team key (TeamSealer, ChaCha20-Poly1305) unless
+``--insecure``; they use the defaults of `NodeConfig` but for a private multicast group and
+port on 127.0.0.1. Child processes are this file run with ``--child ROLE``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import random
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+TOPIC = "bench"
+IFACE = "127.0.0.1"
+
+
+def log(message: str) -> None:
+    print(f"[bench_live {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    index = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
+    return ordered[index]
+
+
+def emit(obj: dict[str, Any]) -> None:
+    """A child's result: one JSON line on stdout, prefixed so the parent can find it."""
+    print("RESULT " + json.dumps(obj), flush=True)
+
+
+# -- our nodes (children) -------------------------------------------------------------------
+
+
+def make_node(args: argparse.Namespace, name: str, data_dir: Path) -> Any:
+    from wmds.aio import Node, NodeConfig
+
+    sealer: Any = None
+    if args.team_key:
+        from wmds.security import make_sealer, resolve_team_key
+
+        resolved = resolve_team_key(args.team_key, False)
+
+        def sealer(node_id: str, path: Path) -> Any:
+            return make_sealer(resolved, node_id, path)
+
+    config = NodeConfig(
+        name=name,
+        data_dir=data_dir,
+        iface=IFACE,
+        group=args.group,
+        port=args.port,
+        sealer=sealer,
+        beacon_interval=1.0,
+    )
+    return Node(config)
+
+
+async def wait_peers(nodes: list[Any], count: int, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if all(len(node.peers()) >= count for node in nodes):
+            return True
+        await asyncio.sleep(0.05)
+    return False
+
+
+async def child_ours_echo(args: argparse.Namespace) -> int:
+    """Node B: echoes every /ping as /pong; counts /ing/* and acknowledges all N on /ingack."""
+    node = make_node(args, "echo", Path(args.data) / "echo")
+    await node.start()
+    try:
+        topic = node.topic(TOPIC)
+        seen: set[str] = set()
+        done = asyncio.Event()
+
+        async def echo() -> None:
+            async with topic.watch("/ping") as changes:
+                async for change in changes:
+                    if change.local or change.entry is None:
+                        continue
+                    topic.put("/pong", dict(change.entry.value))  # at once: the echo
+
+        async def ingest() -> None:
+            first: float | None = None
+            async with topic.watch("/ing", maxsize=args.count + 100) as changes:
+                while len(seen) < args.count:
+                    wait = 3600.0 if first is None else first + args.timeout - time.monotonic()
+                    try:
+                        change = await asyncio.wait_for(changes.__anext__(), max(wait, 0.001))
+                    except (TimeoutError, StopAsyncIteration):
+                        break
+                    if first is None:
+                        first = time.monotonic()
+                    seen.add(change.key)
+            topic.put("/ingack", {"seen": len(seen)})
+            done.set()
+
+        tasks = [asyncio.create_task(echo()), asyncio.create_task(ingest())]
+        print("ready", flush=True)
+        await done.wait()
+        await asyncio.sleep(1.0)  # let the ack go out (and be re-sent on request if lost)
+        emit({"seen": len(seen), "counters": node.counters()})
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    finally:
+        await node.stop()
+    return 0
+
+
+async def child_ours_ping(args: argparse.Namespace) -> int:
+    """Node A: pings at a low rate (latency = RTT / 2), then the ingest burst."""
+    node = make_node(args, "ping", Path(args.data) / "ping")
+    await node.start()
+    try:
+        topic = node.topic(TOPIC)
+        if not await wait_peers([node], 1, 15.0):
+            emit({"error": "the echo node was not discovered"})
+            return 1
+        pongs = topic.watch("/pong")
+        acks = topic.watch("/ingack")
+
+        put_ns: list[int] = []
+
+        async def ping(i: int, timeout: float) -> float | None:
+            start = time.perf_counter_ns()
+            topic.put("/ping", {"i": i})
+            put_ns.append(time.perf_counter_ns() - start)  # the put's own time (saved, sent)
+            deadline = time.monotonic() + timeout
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                try:
+                    change = await asyncio.wait_for(pongs.__anext__(), left)
+                except TimeoutError:
+                    return None
+                if change.entry is not None and change.entry.value == {"i": i}:
+                    return (time.perf_counter_ns() - start) / 1000.0
+
+        # warm up until the echo answers (its watch is set, both sides know each other)
+        i = 0
+        for _ in range(100):
+            i += 1
+            if await ping(i, 0.3) is not None:
+                break
+        else:
+            emit({"error": "no echo within the warm-up"})
+            return 1
+        for _ in range(10):
+            i += 1
+            await ping(i, 1.0)
+        rtts: list[float] = []
+        timeouts = 0
+        interval = 1.0 / args.rate
+        next_at = time.monotonic()
+        put_ns.clear()
+        for _ in range(args.samples):
+            i += 1
+            rtt = await ping(i, 2.0)
+            if rtt is None:
+                timeouts += 1
+            else:
+                rtts.append(rtt)
+            next_at += interval
+            await asyncio.sleep(max(0.0, next_at - time.monotonic()))
+        log(f"ours: {len(rtts)} round trips, {timeouts} timed out")
+
+        # ingest: N records in put_many batches; done when the ack arrives
+        n, batch = args.count, args.batch
+        start = time.perf_counter()
+        for base in range(0, n, batch):
+            topic.put_many(
+                (f"/ing/{j}", {"i": j, "v": "x" * 16}) for j in range(base, min(n, base + batch))
+            )
+            await asyncio.sleep(0)  # let the node read datagrams between batches
+        put_s = time.perf_counter() - start
+        ack = None
+        try:
+            change = await asyncio.wait_for(acks.__anext__(), args.timeout + 10.0)
+            ack = change.entry.value if change.entry is not None else None
+        except TimeoutError:
+            pass
+        elapsed = time.perf_counter() - start
+        emit(
+            {
+                "rtt_us": rtts,
+                "timeouts": timeouts,
+                "put_us": statistics.median(put_ns) / 1000.0 if put_ns else None,
+                "ingest_s": elapsed if ack is not None else None,
+                "ingest_put_s": put_s,
+                "ingest_seen": ack["seen"] if ack is not None else None,
+                "sealed": not node.insecure,
+                "counters": node.counters(),
+            }
+        )
+        pongs.close()
+        acks.close()
+    finally:
+        await node.stop()
+    return 0
+
+
+async def child_idle(args: argparse.Namespace) -> int:
+    """`--nodes` idle nodes in this process; bytes sent per node per s once all peers known."""
+    names = [f"idle{args.index}-{k}" for k in range(args.nodes)]
+    nodes = [make_node(args, name, Path(args.data) / name) for name in names]
+    try:
+        for node in nodes:
+            await node.start()
+        ok = await wait_peers(nodes, args.total - 1, 30.0)
+        if not ok:
+            emit({"error": f"not all {args.total} nodes discovered each other"})
+            return 1
+        print("discovered", flush=True)
+        await asyncio.sleep(1.5)  # past the joins' extra traffic
+        before = [node.counters()["bytes_sent"] for node in nodes]
+        t0 = time.monotonic()
+        await asyncio.sleep(args.duration)
+        after = [node.counters()["bytes_sent"] for node in nodes]
+        seconds = time.monotonic() - t0
+        peers = [len(node.peers()) for node in nodes]
+        emit(
+            {
+                "bytes_per_s": [(b - a) / seconds for a, b in zip(before, after, strict=True)],
+                "seconds": seconds,
+                "peers": peers,
+                "sealed": not nodes[0].insecure,
+            }
+        )
+    finally:
+        for node in nodes:
+            await node.stop()
+    return 0
+
+
+# -- zenoh (children) -----------------------------------------------------------------------
+
+
+def zenoh_session(listen: str | None, connect: str | None) -> Any:
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("peer"))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
+    config.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    return zenoh.open(config)
+
+
+def child_zenoh_echo(args: argparse.Namespace) -> int:
+    import zenoh
+
+    session = zenoh_session(f"tcp/127.0.0.1:{args.zport}", None)
+    try:
+        pong = session.declare_publisher(
+            "bench/pong", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        ack = session.declare_publisher(
+            "bench/ingack", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        seen: set[bytes] = set()
+        lock = threading.Lock()
+        done = threading.Event()
+        first: list[float] = []
+
+        def on_ping(sample: Any) -> None:
+            pong.put(sample.payload.to_bytes())  # at once: the echo
+
+        def on_ing(sample: Any) -> None:
+            with lock:
+                if not first:
+                    first.append(time.monotonic())
+                seen.add(sample.payload.to_bytes())
+                if len(seen) >= args.count:
+                    done.set()
+
+        subs = [
+            session.declare_subscriber("bench/ping", on_ping),
+            session.declare_subscriber("bench/ing", on_ing),
+        ]
+        print("ready", flush=True)
+        while not done.wait(0.1):
+            if first and time.monotonic() > first[0] + args.timeout:
+                break
+        with lock:
+            count = len(seen)
+        ack.put(json.dumps({"seen": count}).encode())
+        time.sleep(1.0)
+        emit({"seen": count})
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        session.close()
+    return 0
+
+
+def child_zenoh_ping(args: argparse.Namespace) -> int:
+    import zenoh
+
+    session = zenoh_session(None, f"tcp/127.0.0.1:{args.zport}")
+    try:
+        block = zenoh.CongestionControl.BLOCK
+        ping_pub = session.declare_publisher("bench/ping", congestion_control=block)
+        ing_pub = session.declare_publisher("bench/ing", congestion_control=block)
+        latest: list[bytes] = [b""]
+        got = threading.Event()
+
+        def on_pong(sample: Any) -> None:
+            latest[0] = sample.payload.to_bytes()
+            got.set()
+
+        pongs = session.declare_subscriber("bench/pong", on_pong)
+        acks = session.declare_subscriber("bench/ingack")
+
+        def ping(i: int, timeout: float) -> float | None:
+            want = str(i).encode()
+            got.clear()
+            start = time.perf_counter_ns()
+            ping_pub.put(want)
+            deadline = time.monotonic() + timeout
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0 or not got.wait(left):
+                    return None
+                end = time.perf_counter_ns()
+                if latest[0] == want:
+                    return (end - start) / 1000.0
+                got.clear()
+
+        i = 0
+        for _ in range(100):
+            i += 1
+            if ping(i, 0.3) is not None:
+                break
+        else:
+            emit({"error": "no zenoh echo within the warm-up"})
+            return 1
+        for _ in range(10):
+            i += 1
+            ping(i, 1.0)
+        rtts: list[float] = []
+        timeouts = 0
+        interval = 1.0 / args.rate
+        next_at = time.monotonic()
+        for _ in range(args.samples):
+            i += 1
+            rtt = ping(i, 2.0)
+            if rtt is None:
+                timeouts += 1
+            else:
+                rtts.append(rtt)
+            next_at += interval
+            time.sleep(max(0.0, next_at - time.monotonic()))
+        log(f"zenoh: {len(rtts)} round trips, {timeouts} timed out")
+
+        n = args.count
+        start = time.perf_counter()
+        for j in range(n):
+            ing_pub.put(json.dumps({"i": j, "v": "x" * 16}).encode())
+        put_s = time.perf_counter() - start
+        ack = None
+        deadline = time.monotonic() + args.timeout + 10.0
+        while time.monotonic() < deadline:
+            sample = acks.try_recv()
+            if sample is not None:
+                ack = json.loads(sample.payload.to_bytes())
+                break
+            time.sleep(0.0002)
+        elapsed = time.perf_counter() - start
+        emit(
+            {
+                "rtt_us": rtts,
+                "timeouts": timeouts,
+                "ingest_s": elapsed if ack is not None else None,
+                "ingest_put_s": put_s,
+                "ingest_seen": ack["seen"] if ack is not None else None,
+            }
+        )
+        for obj in (pongs, acks, ping_pub, ing_pub):
+            obj.undeclare()
+    finally:
+        session.close()
+    return 0
+
+
+# -- the parent -----------------------------------------------------------------------------
+
+
+class Children:
+    """Child processes of this run; `close` terminates (then kills) whatever still runs."""
+
+    def __init__(self, common: list[str]) -> None:
+        self.common = common
+        self.procs: list[subprocess.Popen[str]] = []
+
+    def spawn(self, role: str, *extra: str) -> subprocess.Popen[str]:
+        command = [sys.executable, str(Path(__file__).resolve()), "--child", role]
+        command += [*self.common, *extra]
+        proc = subprocess.Popen(
+            command, cwd=ROOT, stdout=subprocess.PIPE, stderr=None, text=True, bufsize=1
+        )
+        self.procs.append(proc)
+        return proc
+
+    def close(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            if proc.stdout is not None:
+                proc.stdout.close()
+
+
+def wait_line(proc: subprocess.Popen[str], word: str, timeout: float) -> str:
+    """Read `proc`'s stdout until a line starting with `word` (raises after `timeout` s)."""
+    assert proc.stdout is not None
+    result: list[str] = []
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith(word):
+                result.append(line)
+                return
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(timeout)
+    if not result:
+        raise RuntimeError(f"child {proc.args[3]} gave no {word!r} line in {timeout:.0f} s")
+    return result[0]
+
+
+def result_of(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
+    out = json.loads(wait_line(proc, "RESULT ", timeout)[len("RESULT ") :])
+    if "error" in out:
+        raise RuntimeError(f"child {proc.args[3]}: {out['error']}")
+    return out
+
+
+def private_net() -> list[str]:
+    group = f"239.255.{random.randrange(256)}.{random.randrange(1, 255)}"
+    return ["--group", group, "--port", str(40000 + random.randrange(20000))]
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    quick = args.quick
+    samples = 200 if quick else 1000
+    rate = 20.0
+    count = 20_000 if quick else 100_000
+    idle_s = 10.0 if quick else 30.0
+    tmp = Path(tempfile.mkdtemp(prefix="wmds-bench-"))
+    try:
+        common = ["--data", str(tmp), "--timeout", "20"]
+        sealed = not args.insecure
+        if sealed:
+            from wmds.security import resolve_team_key
+
+            config_dir = tmp / "config"
+            resolved = resolve_team_key(None, False, {"WMDS_CONFIG_DIR": str(config_dir)})
+            assert resolved.path is not None
+            common += ["--team-key", str(resolved.path)]
+        load = ["--samples", str(samples), "--rate", str(rate), "--count", str(count)]
+
+        log(f"ours: latency ({samples} pings at {rate:.0f}/s), then ingest of {count}")
+        kids = Children(common)
+        try:
+            net = private_net()
+            echo = kids.spawn("ours-echo", *net, *load)
+            wait_line(echo, "ready", 20)
+            ping = kids.spawn("ours-ping", *net, *load, "--batch", str(args.batch))
+            ours = result_of(ping, samples / rate + 90)
+            ours_echo = result_of(echo, 30)
+        finally:
+            kids.close()
+
+        log(f"zenoh: latency ({samples} pings at {rate:.0f}/s), then ingest of {count}")
+        kids = Children(common)
+        try:
+            zport = ["--zport", str(20000 + random.randrange(20000))]
+            echo = kids.spawn("zenoh-echo", *zport, *load)
+            wait_line(echo, "ready", 20)
+            ping = kids.spawn("zenoh-ping", *zport, *load)
+            zen = result_of(ping, samples / rate + 90)
+            result_of(echo, 30)
+        finally:
+            kids.close()
+
+        log(f"ours: 10 idle nodes in 2 processes, {idle_s:.0f} s after discovery")
+        kids = Children(common)
+        try:
+            net = private_net()
+            idle = ["--total", "10", "--nodes", "5", "--duration", str(idle_s)]
+            procs = [kids.spawn("idle", *net, *idle, "--index", str(k)) for k in range(2)]
+            idles = [result_of(proc, idle_s + 60) for proc in procs]
+        finally:
+            kids.close()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    if not ours["rtt_us"] or not zen["rtt_us"]:
+        raise RuntimeError("no round trip measured")
+    lat = [r / 2 for r in ours["rtt_us"]]
+    zlat = [r / 2 for r in zen["rtt_us"]]
+    per_node = [b for r in idles for b in r["bytes_per_s"]]
+    out: dict[str, Any] = {
+        "latency_median_us": round(statistics.median(lat), 1),
+        "latency_p99_us": round(percentile(lat, 99), 1),
+        "zenoh_latency_median_us": round(statistics.median(zlat), 1),
+        "zenoh_latency_p99_us": round(percentile(zlat, 99), 1),
+        "latency_ratio": round(statistics.median(lat) / statistics.median(zlat), 2),
+        # how long our `put` call itself took (save with fsync, seal, send), median
+        "put_call_median_us": round(ours["put_us"], 1) if ours["put_us"] is not None else None,
+        "latency_samples": len(lat),
+        "latency_timeouts": ours["timeouts"],
+        "zenoh_latency_samples": len(zlat),
+        "zenoh_latency_timeouts": zen["timeouts"],
+    }
+    ingest = zingest = None
+    if ours["ingest_s"] is not None and ours["ingest_seen"] == count:
+        ingest = count / ours["ingest_s"]
+    if zen["ingest_s"] is not None and zen["ingest_seen"] == count:
+        zingest = count / zen["ingest_s"]
+    out["ingest_items_per_s"] = round(ingest) if ingest is not None else None
+    out["zenoh_ingest_items_per_s"] = round(zingest) if zingest is not None else None
+    out["ingest_ratio"] = round(ingest / zingest, 3) if ingest and zingest else None
+    out["ingest_count"] = count
+    # the receiver's own count, reported at the end (also when the ack was lost)
+    out["lost"] = count - ours_echo["seen"]
+    out["zenoh_lost"] = count - zen["ingest_seen"] if zen["ingest_seen"] is not None else None
+    # how long the sender's put_many calls took (of the ingest time)
+    out["ingest_put_s"] = round(ours["ingest_put_s"], 3)
+    out["idle_bytes_per_s_per_node"] = round(statistics.mean(per_node), 1)
+    out["idle_bytes_per_s_max_node"] = round(max(per_node), 1)
+    out["idle_nodes"] = len(per_node)
+    out["idle_seconds"] = round(idles[0]["seconds"], 1)
+    out["sealed"] = bool(ours["sealed"]) and all(r["sealed"] for r in idles)
+    out["quick"] = quick
+    out["method"] = (
+        "latency = RTT/2 of a put answered by a put from the other process's watcher"
+        f" (subscriber), {samples} sequential pings at {rate:.0f}/s after a warm-up;"
+        f" ingest = {count} records of distinct keys, ours with put_many in batches of"
+        f" {args.batch}, zenoh with one publisher put each (congestion control BLOCK), from"
+        " the first put until the sender sees the receiver's ack of all (one extra hop);"
+        " lost = records the receiver had not seen 20 s after its first;"
+        " idle = mean bytes_sent/s of 10 nodes in 2 processes, beacon 1 s, after discovery;"
+        " ours on 127.0.0.1 with a private multicast group, "
+        + ("sealed with TeamSealer (team key)" if out["sealed"] else "INSECURE (PlainSealer)")
+        + "; zenoh peer mode, tcp/127.0.0.1, scouting off"
+    )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small samples, under 60 s")
+    parser.add_argument("--insecure", action="store_true", help="our nodes without sealing")
+    parser.add_argument("--batch", type=int, default=500, help="put_many batch size (ours)")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    for option in ("--data", "--group", "--team-key"):
+        parser.add_argument(option, help=argparse.SUPPRESS)
+    for option in ("--port", "--zport", "--samples", "--count", "--nodes", "--total", "--index"):
+        parser.add_argument(option, type=int, default=0, help=argparse.SUPPRESS)
+    for option in ("--rate", "--timeout", "--duration"):
+        parser.add_argument(option, type=float, default=0.0, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        roles = {
+            "ours-echo": child_ours_echo,
+            "ours-ping": child_ours_ping,
+            "idle": child_idle,
+        }
+        if args.child in roles:
+            return asyncio.run(roles[args.child](args))
+        if args.child == "zenoh-echo":
+            return child_zenoh_echo(args)
+        if args.child == "zenoh-ping":
+            return child_zenoh_ping(args)
+        parser.error(f"unknown child role {args.child!r}")
+    # SIGTERM unwinds like Ctrl-C, so the children are terminated and the temp dir removed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    started = time.monotonic()
+    try:
+        out = run(args)
+    except RuntimeError as exc:
+        log(f"failed: {exc}")
+        return 1
+    log(f"done in {time.monotonic() - started:.1f} s")
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    sys.exit(main())
