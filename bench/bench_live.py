@@ -41,18 +41,13 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from live_nodes import make_node, percentile, private_group  # noqa: E402
+
 TOPIC = "bench"
-IFACE = "127.0.0.1"
 
 
 def log(message: str) -> None:
     print(f"[bench_live {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    index = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
-    return ordered[index]
 
 
 def emit(obj: dict[str, Any]) -> None:
@@ -61,30 +56,6 @@ def emit(obj: dict[str, Any]) -> None:
 
 
 # -- our nodes (children) -------------------------------------------------------------------
-
-
-def make_node(args: argparse.Namespace, name: str, data_dir: Path) -> Any:
-    from wmds.aio import Node, NodeConfig
-
-    sealer: Any = None
-    if args.team_key:
-        from wmds.security import make_sealer, resolve_team_key
-
-        resolved = resolve_team_key(args.team_key, False)
-
-        def sealer(node_id: str, path: Path) -> Any:
-            return make_sealer(resolved, node_id, path)
-
-    config = NodeConfig(
-        name=name,
-        data_dir=data_dir,
-        iface=IFACE,
-        group=args.group,
-        port=args.port,
-        sealer=sealer,
-        beacon_interval=1.0,
-    )
-    return Node(config)
 
 
 async def wait_peers(nodes: list[Any], count: int, timeout: float) -> bool:
@@ -478,8 +449,8 @@ def result_of(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
 
 
 def private_net() -> list[str]:
-    group = f"239.255.{random.randrange(256)}.{random.randrange(1, 255)}"
-    return ["--group", group, "--port", str(40000 + random.randrange(20000))]
+    group, port = private_group()
+    return ["--group", group, "--port", str(port)]
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

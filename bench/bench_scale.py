@@ -44,6 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from live_nodes import make_node, percentile, private_group  # noqa: E402
+
 TOPIC = "bench"
 PREFIX = "/w"
 
@@ -52,38 +54,8 @@ def log(message: str) -> None:
     print(f"[bench_scale {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
 
 
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    index = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
-    return ordered[index]
-
-
 def emit(word: str, obj: dict[str, Any]) -> None:
     print(f"{word} " + json.dumps(obj), flush=True)
-
-
-def make_node(args: argparse.Namespace, name: str, data_dir: Path) -> Any:
-    from wmds.aio import Node, NodeConfig
-
-    sealer: Any = None
-    if args.team_key:
-        from wmds.security import make_sealer, resolve_team_key
-
-        resolved = resolve_team_key(args.team_key, False)
-
-        def sealer(node_id: str, path: Path) -> Any:
-            return make_sealer(resolved, node_id, path)
-
-    config = NodeConfig(
-        name=name,
-        data_dir=data_dir,
-        iface="127.0.0.1",
-        group=args.group,
-        port=args.port,
-        sealer=sealer,
-        beacon_interval=1.0,
-    )
-    return Node(config)
 
 
 # -- the child: several nodes in one process ------------------------------------------------
@@ -234,8 +206,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="wmds-scale-"))
     children: list[Child] = []
     try:
-        group = f"239.255.{random.randrange(256)}.{random.randrange(1, 255)}"
-        port = 40000 + random.randrange(20000)
+        group, port = private_group()
         common = ["--data", str(tmp), "--group", group, "--port", str(port)]
         common += ["--total", str(total), "--timeout", "60"]
         if not args.insecure:
