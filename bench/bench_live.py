@@ -461,7 +461,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     idle_s = 10.0 if quick else 30.0
     tmp = Path(tempfile.mkdtemp(prefix="wmds-bench-"))
     try:
-        common = ["--data", str(tmp), "--timeout", "20"]
+        common = ["--data", str(tmp), "--timeout", "20", "--sync", args.sync]
         sealed = not args.insecure
         if sealed:
             from wmds.security import resolve_team_key
@@ -546,6 +546,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out["idle_seconds"] = round(idles[0]["seconds"], 1)
     out["sealed"] = bool(ours["sealed"]) and all(r["sealed"] for r in idles)
     out["quick"] = quick
+    out["sync"] = args.sync
     out["method"] = (
         "latency = RTT/2 of a put answered by a put from the other process's watcher"
         f" (subscriber), {samples} sequential pings at {rate:.0f}/s after a warm-up;"
@@ -565,6 +566,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small samples, under 60 s")
     parser.add_argument("--insecure", action="store_true", help="our nodes without sealing")
+    parser.add_argument(
+        "--sync",
+        choices=("full", "normal"),
+        default="full",
+        help="our nodes' SQLite durability (as `wmds run --sync`; default full: fsync per write)",
+    )
     parser.add_argument("--batch", type=int, default=500, help="put_many batch size (ours)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     for option in ("--data", "--group", "--team-key"):

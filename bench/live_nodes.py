@@ -44,5 +44,6 @@ def make_node(args: argparse.Namespace, name: str, data_dir: Path) -> Any:
         port=args.port,
         sealer=sealer,
         beacon_interval=1.0,
+        synchronous="NORMAL" if getattr(args, "sync", "full") == "normal" else "FULL",
     )
     return Node(config)

@@ -249,6 +249,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="BYTES_PER_S",
         help="send budget for catch-up and large values, bytes/s (default 250k; k and M work)",
     )
+    run.add_argument(
+        "--sync",
+        choices=("full", "normal"),
+        default="full",
+        help="full (default): every write is on disk (fsync) before it is sent, safe against"
+        " power loss; normal: no fsync per write, about 1 ms faster per put, safe against a"
+        " crash of the process but the last writes may be lost on power loss",
+    )
     run.add_argument("-v", "--verbose", action="store_true", help="log the node's activity")
     run.set_defaults(handler=cmd_run)
 
@@ -374,6 +382,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             group=args.group,
             port=args.port,
             budget=args.budget,
+            synchronous="FULL" if args.sync == "full" else "NORMAL",
         )
     except (NodeError, ValidationError) as exc:
         raise UsageError(str(exc)) from None

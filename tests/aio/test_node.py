@@ -407,6 +407,47 @@ async def test_nothing_is_sent_before_it_is_saved(
     await eventually(lambda: holds(b, "pois", "/p", {"v": 1}), what="the write after the save")
 
 
+async def test_received_records_reach_watchers_first_then_one_save_for_many(
+    make_node: MakeNode, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import wmds.aio.node as node_module
+
+    a = await make_node("alpha")
+    b = await make_node("bravo")
+    await eventually(lambda: a.peers() and b.peers())
+    saved = node_module.persist
+    log: list[str] = []
+
+    def counting(replica: Replica, storage: SqliteStorage) -> bool:
+        wrote = saved(replica, storage)
+        if storage is b._storage and wrote:
+            log.append("saved")
+        return wrote
+
+    monkeypatch.setattr(node_module, "persist", counting)
+    seen: set[str] = set()
+
+    async def read(changes: Watch) -> None:
+        while len(seen) < 20:
+            change = await next_change(changes)
+            if not log:
+                log.append("seen before saved")
+            seen.add(change.key)
+
+    async with b.topic("pois").watch("/pois") as changes:
+        reader = asyncio.create_task(read(changes))
+        for i in range(20):
+            a.topic("pois").put(f"/pois/p{i}", {"i": i})
+            await asyncio.sleep(0.002)  # one datagram each
+        await reader
+    await asyncio.sleep(3 * node_module.SAVE_DELAY)
+    assert log[0] == "seen before saved"
+    saves = log.count("saved")
+    assert 1 <= saves < 10  # grouped: far fewer commits than datagrams received
+    assert b._storage is not None and b.replica is not None
+    assert not saved(b.replica, b._storage)  # nothing received is left unsaved
+
+
 async def test_node_errors_a_user_can_act_on(
     make_node: MakeNode, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -168,7 +168,9 @@ def test_two_nodes_replicate_through_the_cli(
     net = private_net()
     common = [*net, "--rest", "127.0.0.1:0", "--team-key", str(key_file)]
     alpha = spawn("--name", "alpha", "--role", "operator", "--data", "a", *common)
-    bravo = spawn("--name", "bravo", "--data", "b", "--topics", "team,pois", *common)
+    bravo = spawn(
+        "--name", "bravo", "--data", "b", "--topics", "team,pois", "--sync", "normal", *common
+    )
 
     info = json.loads((tmp_path / "a" / "node.json").read_text())
     assert info["name"] == "alpha" and info["rest"] == alpha.url
@@ -329,6 +331,7 @@ def test_keygen_refuses_to_overwrite(wmds: Wmds, tmp_path: Path) -> None:
         (["run", "--name", "x", "--topics", "Bad"], "lower-case"),
         (["run", "--name", "x", "--rest", "somewhere"], "HOST:PORT"),
         (["run", "--name", "x", "--budget", "fast"], "byte rate"),
+        (["run", "--name", "x", "--sync", "fast"], "invalid choice"),
         (["run", "--name", "x", "--team-key", "f", "--insecure"], "not allowed with"),
         (["run", "--name", "x", "--group", "1.2.3.4"], "not a multicast address"),
         (["run", "--name", "x", "--iface", "0.0.0.0"], "unicast address of one interface"),
@@ -360,7 +363,15 @@ def test_help_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
     assert "wmds run" in capsys.readouterr().out
     assert main(["run", "--help"]) == 0
     out = capsys.readouterr().out
-    for option in ("--name", "--rest", "--team-key", "--insecure", "--budget", "--topics"):
+    for option in (
+        "--name",
+        "--rest",
+        "--team-key",
+        "--insecure",
+        "--budget",
+        "--topics",
+        "--sync",
+    ):
         assert option in out
     assert main(["get", "--help"]) == 0
     assert "WMDS_NODE" in capsys.readouterr().out

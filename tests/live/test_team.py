@@ -20,6 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.live.conftest import LiveNode, Net, Spawn, eventually, keygen, random_net
+from wmds.aio.node import SAVE_DELAY
 
 IFACE = "127.0.0.1"
 
@@ -162,6 +163,7 @@ def test_sigkill_and_restart_loses_nothing_acknowledged(spawn: Spawn) -> None:
     assert len(acked) == 60
     put_ok(other, "/before/o", {"o": 1})
     eventually(lambda: victim.get("/before/o") == {"o": 1}, "victim has other's write")
+    time.sleep(4 * SAVE_DELAY)  # received records are on disk within SAVE_DELAY
 
     assert victim.kill() == -signal.SIGKILL
     missed = {}

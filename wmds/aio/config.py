@@ -23,7 +23,7 @@ from wmds.aio.sockets import (
     RCVBUF,
     SocketOptions,
 )
-from wmds.core.config import ReplicaConfig
+from wmds.core.config import TEAM_WINNER_ONLY, ReplicaConfig
 from wmds.core.ids import check_node_id
 from wmds.core.messages import Address
 
@@ -50,7 +50,7 @@ class NodeConfig:
     role: str = ""
     data_dir: Path
     topics: frozenset[str] | None = None
-    winner_only: frozenset[str] = frozenset()
+    winner_only: frozenset[str] = TEAM_WINNER_ONLY  # the same on every node of a team
     iface: str = DEFAULT_IFACE
     group: str = DEFAULT_GROUP
     port: int = DEFAULT_PORT

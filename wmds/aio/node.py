@@ -4,14 +4,16 @@ The node owns the two sockets (`wmds.aio.sockets`), the replica and its SQLite f
 (`wmds.storage`), one `call_at` timer, and the watchers. It never makes a protocol decision:
 datagrams, the time (`loop.time()`, monotonic) and local writes go into the replica;
 datagrams to send, the next timer and events come out. After every input (a batch of
-datagrams, the timer, a local write) the node, in this order:
+datagrams, the timer, a local write) the node:
 
-1. saves what changed (`persist`): nothing is announced that is not on disk, so a restarted
-   node never reuses a counter and a `put` that returned is on disk;
+1. after a local write, saves first (`persist`): no counter is announced before it is on
+   disk, so a restarted node never reuses one, and a `put` that returned is on disk;
 2. sends `replica.datagrams_to_send(now)`, sealed, from the unicast socket (multicast to the
    group, unicast only to IPv4 addresses the core names; errors are counted, never raised);
 3. hands `replica.next_event()` events to the watchers;
-4. re-arms the timer from `replica.get_timer()`.
+4. after received datagrams or the timer, saves within `SAVE_DELAY` (one commit for many
+   receptions: the watchers do not wait for the disk);
+5. re-arms the timer from `replica.get_timer()`.
 
 Receiving uses ``loop.add_reader`` and reads until the socket is empty (a batch is capped at
 `READ_BATCH` so other tasks keep running; the reader fires again at once). The node and its
@@ -37,15 +39,11 @@ from wmds.aio.errors import NodeError
 from wmds.aio.sealing import Closeable, DatagramSealer, drop_reason, make_node_sealer
 from wmds.aio.sockets import NodeSockets, is_loopback, open_sockets
 from wmds.aio.watch import WATCH_MAXSIZE, Watch
-from wmds.core.codec import value_size
 from wmds.core.events import KeyChanged
 from wmds.core.ids import (
     Value,
-    check_key,
     check_prefix,
-    check_size,
     check_topic,
-    check_value,
 )
 from wmds.core.messages import Address
 from wmds.core.record import Entry, Record
@@ -58,6 +56,7 @@ READ_BATCH = 1024  # datagrams read per reader callback before the node processe
 RECV_SIZE = 65536  # larger than any UDP payload
 BACKLOG_MAX = 4096  # datagrams waiting for a full send buffer to drain
 PERSIST_RETRY = 0.5  # s between attempts to save after a failed save
+SAVE_DELAY = 0.05  # s from receiving records to saving them (one commit for many)
 SPIN_LIMIT = 1000  # timers in a row due at once before the node backs off 1 ms
 _DEST_CACHE_MAX = 1024
 
@@ -134,6 +133,7 @@ class Node:
         self._timer_when: float | None = None
         self._spins = 0
         self._save_failing = False
+        self._save_handle: asyncio.TimerHandle | None = None
         self._last_now = float("-inf")
         self._last_write = float("-inf")
         self._watchers: dict[str, list[Watch]] = {}
@@ -221,6 +221,9 @@ class Node:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = self._timer_when = None
+        if self._save_handle is not None:
+            self._save_handle.cancel()
+            self._save_handle = None
         sockets, loop = self._sockets, self._loop
         if sockets is not None and loop is not None:
             for sock in (sockets.multicast, sockets.unicast):
@@ -349,13 +352,13 @@ class Node:
             storage.load_topic(replica, topic)
         else:
             replica.subscribe(topic)
-        self._pump(self._now(), strict=True)
+        self._pump(self._now(), local=True, strict=True)
 
     def unsubscribe(self, topic: str) -> None:
         """Stop storing and relaying `topic`; its local data is dropped."""
         replica, _ = self._running()
         replica.unsubscribe(check_topic(topic))
-        self._pump(self._now(), strict=True)
+        self._pump(self._now(), local=True, strict=True)
 
     def peers(self) -> list[PeerStatus]:
         replica = self._core()
@@ -405,7 +408,7 @@ class Node:
         now = self._now()
         record = replica.put(topic, key, value, now)
         self._last_write = now
-        self._pump(now, strict=True)
+        self._pump(now, local=True, strict=True)
         return record
 
     def _delete(self, topic: str, key: str) -> Record | None:
@@ -414,21 +417,16 @@ class Node:
         record = replica.delete(topic, key, now)
         if record is not None:
             self._last_write = now
-            self._pump(now, strict=True)
+            self._pump(now, local=True, strict=True)
         return record
 
     def _write_many(self, topic: str, items: list[tuple[str, Value]]) -> list[Record]:
         replica, _ = self._running()
-        limit = replica.config.max_value_bytes
-        for key, value in items:  # validate all first, so a bad item writes nothing
-            check_key(key)
-            check_value(value)
-            check_size(value_size(value), limit, f"value of {key}")
         now = self._now()
-        records = [replica.put(topic, key, value, now) for key, value in items]
+        records = replica.put_many(topic, items, now)
         if records:
             self._last_write = now
-        self._pump(now, strict=True)
+        self._pump(now, local=True, strict=True)
         return records
 
     def _watch(self, topic: str, prefix: str, maxsize: int) -> Watch:
@@ -531,29 +529,64 @@ class Node:
 
     # -- the loop: output ------------------------------------------------------------------
 
-    def _pump(self, now: float, *, strict: bool = False, timer: bool = False) -> None:
-        """Save, send, dispatch events and re-arm the timer, after any input."""
-        replica, storage = self._replica, self._storage
-        assert replica is not None and storage is not None
-        error: StorageError | None = None
-        try:
-            persist(replica, storage)
-        except StorageError as exc:
-            error = exc
-            if not self._save_failing:
-                log.error("cannot save: %s (nothing is sent until a save succeeds)", exc)
-            self._save_failing = True
-            self._errors["persist_failed"] += 1
-        else:
-            if self._save_failing:
-                log.warning("saving works again: sending what was held back")
-                self._save_failing = False
+    def _pump(
+        self, now: float, *, local: bool = False, strict: bool = False, timer: bool = False
+    ) -> None:
+        """After any input: save, send, hand events to the watchers, re-arm the timer.
+
+        After a local write (`local`) the save comes first: a counter is never announced
+        before it is on disk. Received records and timers announce no new counter of ours,
+        so they are sent and handed to the watchers first and saved within `SAVE_DELAY`,
+        many receptions per commit; a crash before that save loses only records that peers
+        still hold (their knowledge is saved with them, so a restarted node asks again).
+        """
+        replica = self._replica
+        assert replica is not None
+        if not (local or self._save_failing):
+            self._send(replica, now)
+            self._dispatch(replica)
+            self._schedule_save()
+            self._arm_timer(now, timer=timer)
+            return
+        error = self._save(replica)
         if error is None:
             self._send(replica, now)
         self._dispatch(replica)
         self._arm_timer(now, retry=error is not None, timer=timer)
         if error is not None and strict:
             raise error
+
+    def _save(self, replica: Replica) -> StorageError | None:
+        """`persist`, logging a failure once (and its end); the error, or None."""
+        storage = self._storage
+        assert storage is not None
+        if self._save_handle is not None:
+            self._save_handle.cancel()
+            self._save_handle = None
+        try:
+            persist(replica, storage)
+        except StorageError as exc:
+            if not self._save_failing:
+                log.error("cannot save: %s (nothing is sent until a save succeeds)", exc)
+            self._save_failing = True
+            self._errors["persist_failed"] += 1
+            return exc
+        if self._save_failing:
+            log.warning("saving works again: sending what was held back")
+            self._save_failing = False
+        return None
+
+    def _schedule_save(self) -> None:
+        if self._save_handle is None and self._loop is not None:
+            self._save_handle = self._loop.call_later(SAVE_DELAY, self._on_save_due)
+
+    def _on_save_due(self) -> None:
+        self._save_handle = None
+        replica = self._replica
+        if replica is None or self._state not in ("started", "stopping"):
+            return
+        if self._save(replica) is not None:
+            self._arm_timer(self._now(), retry=True)
 
     def _send(self, replica: Replica, now: float) -> None:
         seal = self.sealer.seal

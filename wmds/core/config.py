@@ -25,10 +25,17 @@ TOPIC_PRIORITIES = {
     "team": 2,
     "positions": 2,
     "commands": 2,
+    "teleop": 2,
     "map": 3,
+    "annotations": 3,
     "snapshots": 4,
 }
 DEFAULT_PRIORITY = 2
+
+# Topics of the team ontology (docs/ontology.md) where only the latest version matters (a
+# position, a map tile, a velocity command): siblings are resolved at once. Every node of a
+# team must use the same set, so live nodes take it as their default.
+TEAM_WINNER_ONLY = frozenset({"positions", "map", "teleop"})
 
 
 @dataclass(frozen=True)

@@ -153,6 +153,14 @@ class Replica:
         self._written(record, now)
         return record
 
+    def put_many(self, topic: str, items: list[tuple[str, Value]], now: float) -> list[Record]:
+        """Write several values (all checked first: a bad one writes nothing)."""
+        store = self._local_store(topic)
+        records = store.put_many(items)
+        for record in records:
+            self._written(record, now)
+        return records
+
     def delete(self, topic: str, key: str, now: float) -> Record | None:
         """Write a tombstone for `key`; None when the key was never held."""
         store = self._local_store(topic)

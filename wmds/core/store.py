@@ -73,6 +73,15 @@ class TopicStore:
             check_size(self._value_size(value), self.max_value_bytes, f"value of {key}")
         return self._write(key, value)
 
+    def put_many(self, items: list[tuple[str, Value]]) -> list[Record]:
+        """Write several values; all are checked first, so a bad one writes nothing."""
+        for key, value in items:
+            check_key(key)
+            check_value(value)
+            if self._value_size is not None:
+                check_size(self._value_size(value), self.max_value_bytes, f"value of {key}")
+        return [self._write(key, value) for key, value in items]
+
     def delete(self, key: str) -> Record | None:
         """Write a tombstone superseding every version held; None when the key is unknown."""
         check_key(key)
@@ -194,8 +203,11 @@ class TopicStore:
     # -- internals -----------------------------------------------------------------------
 
     def _hold(self, record: Record, others: list[Record]) -> None:
-        versions = [*others, record]
-        versions.sort(key=lambda v: v.rank, reverse=True)
+        if others:
+            versions = [*others, record]
+            versions.sort(key=lambda v: v.rank, reverse=True)
+        else:
+            versions = [record]
         if record.key not in self._versions:
             bisect.insort(self._sorted_keys, record.key)
         self._versions[record.key] = versions
