@@ -1,0 +1,1 @@
+"""`wm-console`: the terminal console of the team's people (operator, commander, analyst)."""

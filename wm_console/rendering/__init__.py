@@ -1,0 +1,1 @@
+"""Rendering without Textual: occupancy grids as braille or ASCII text, images as half blocks."""
