@@ -287,3 +287,28 @@ def test_limit_error_is_a_validation_error():
 )
 def test_format_bytes(size, text):
     assert format_bytes(size) == text
+
+
+_anything = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(2**70), max_value=2**70)
+    | st.floats()
+    | st.text()
+    | st.binary()
+    | st.sets(st.integers(), max_size=2)
+    | st.tuples(st.integers()),
+    lambda inner: (
+        st.lists(inner, max_size=3)
+        | st.dictionaries(st.text(max_size=3) | st.integers(), inner, max_size=3)
+    ),
+    max_leaves=12,
+)
+
+
+@given(st.dictionaries(st.text(max_size=3), _anything, max_size=4))
+def test_the_fast_check_never_accepts_what_the_full_check_refuses(value):
+    from wmds.core.ids import _check_item, _plainly_valid
+
+    if _plainly_valid(value, 0):
+        _check_item(value, "value", 0)  # must not raise

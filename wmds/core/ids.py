@@ -100,8 +100,45 @@ def check_value(value: object) -> Value:
     """A JSON object: str field names; null, bool, int, finite float, str, bytes, list, dict."""
     if not isinstance(value, dict):
         raise ValidationError(f"value must be a JSON object (dict), got {type(value).__name__}")
-    _check_item(value, "value", 0)
+    if not _plainly_valid(value, 0):
+        _check_item(value, "value", 0)  # says what is wrong (or accepts subclasses)
     return value
+
+
+def _plainly_valid(item: object, depth: int) -> bool:
+    """The fast check of the common case (exact built-in types), building no error paths."""
+    kind = type(item)
+    if kind is str:
+        return item.isascii() or _encodable(item)  # type: ignore[attr-defined, arg-type]
+    if kind is int:
+        return -(2**63) <= item < 2**64  # type: ignore[operator]
+    if kind is float:
+        return math.isfinite(item)  # type: ignore[arg-type]
+    if item is None or kind is bool or kind is bytes:
+        return True
+    if depth >= VALUE_DEPTH_MAX:
+        return False
+    if kind is dict:
+        for name, element in item.items():  # type: ignore[attr-defined]
+            if (
+                type(name) is not str
+                or len(name) > FIELD_NAME_MAX
+                or not (name.isascii() or _encodable(name))
+                or not _plainly_valid(element, depth + 1)
+            ):
+                return False
+        return True
+    if kind is list:
+        return all(_plainly_valid(element, depth + 1) for element in item)  # type: ignore[attr-defined]
+    return False
+
+
+def _encodable(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def _check_item(item: object, path: str, depth: int) -> None:
