@@ -1,0 +1,70 @@
+"""The console's services: the part of the console that talks to the world model (no Textual).
+
+`ConsoleSession` turns a node's local store into the immutable view models of
+`wm_console.services.models`, performs each role's actions (refusing with `ActionRefused`
+what the role may not do) and reports changes as coalesced past-tense notices.
+"""
+
+from __future__ import annotations
+
+from wm_console.services.models import (
+    ActionError,
+    ActionFailed,
+    ActionRefused,
+    AlertsChanged,
+    AlertView,
+    AnnotationsChanged,
+    GridView,
+    MapChanged,
+    NodesChanged,
+    NodeStatus,
+    Notice,
+    ObjectsChanged,
+    OperationChanged,
+    OperationView,
+    Poi,
+    PoisChanged,
+    Pose,
+    PositionsChanged,
+    RobotsChanged,
+    RobotView,
+    SnapshotsChanged,
+    SnapshotView,
+    StoredObject,
+)
+from wm_console.services.session import (
+    PERMISSIONS,
+    ChangeFeed,
+    ConsoleSession,
+    ObjectInConflict,
+)
+
+__all__ = [
+    "PERMISSIONS",
+    "ActionError",
+    "ActionFailed",
+    "ActionRefused",
+    "AlertView",
+    "AlertsChanged",
+    "AnnotationsChanged",
+    "ChangeFeed",
+    "ConsoleSession",
+    "GridView",
+    "MapChanged",
+    "NodeStatus",
+    "NodesChanged",
+    "Notice",
+    "ObjectInConflict",
+    "ObjectsChanged",
+    "OperationChanged",
+    "OperationView",
+    "Poi",
+    "PoisChanged",
+    "Pose",
+    "PositionsChanged",
+    "RobotView",
+    "RobotsChanged",
+    "SnapshotView",
+    "SnapshotsChanged",
+    "StoredObject",
+]

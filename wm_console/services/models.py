@@ -1,0 +1,360 @@
+"""Typed, immutable view models of the world model for the console's widgets.
+
+Every model here is a frozen dataclass built by `wm_console.services.session.ConsoleSession`
+from the local store; widgets render them and never see records, keys or the network. Names
+are resolved to display names where the team info is held (``*_name`` fields fall back to the
+node id). Times are this node's view: ``*_ms`` are writers' wall clocks (display only),
+``last_heard_s`` is seconds since a peer was last heard (monotonic, from the node).
+
+Also here: the change notices `ConsoleSession.changes()` yields (past tense, coalesced: a
+notice merged with a later one of the same kind carries the union of what changed), and the
+errors the session's actions raise (`ActionRefused` for permissions, `ActionFailed` for bad
+input or things not held here; both are `ActionError`, whose message is meant for the user).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+ConsoleRole = Literal["commander", "operator", "analyst"]
+ROLES: tuple[ConsoleRole, ...] = ("commander", "operator", "analyst")
+EXCERPT_MAX = 60  # characters of notes shown in a table
+
+
+# -- errors ------------------------------------------------------------------------------------
+
+
+class ActionError(Exception):
+    """An action of the console could not be done; ``str(error)`` is for the user."""
+
+
+class ActionRefused(ActionError):
+    """The role (or the command state) does not allow the action, e.g. "only the commander
+    holding command can start the operation"."""
+
+
+class ActionFailed(ActionError):
+    """The action is allowed but its input is bad or what it needs is not held here."""
+
+
+# -- people, nodes, alerts, operation ----------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """A position in the map frame (metres, heading in radians counter-clockwise from +x)."""
+
+    x: float
+    y: float
+    heading: float = 0.0
+    source: str = ""  # "self-located", "estimate", "manual" ("" when not known)
+    stamp_ms: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class NodeStatus:
+    """One node of the team as the node view shows it."""
+
+    node_id: str
+    name: str
+    role: str  # "" until the node's info (or beacon) is held
+    is_self: bool
+    alert_active: bool = False
+    alert_reason: str = ""
+    last_heard_s: float | None = None  # 0 for this node; None if never heard (info only)
+    caught_up: bool = True  # on every topic both hold; False for a node not heard (live node)
+    behind: int = 0  # about this many updates behind, summed over topics
+    robot_kind: str = ""
+    pose: Pose | None = None
+
+    @property
+    def is_robot(self) -> bool:
+        return self.role in ("robot", "sim")
+
+    @property
+    def sync_text(self) -> str:
+        """``"caught up"`` or ``"behind 12"`` (``"-"`` for this node)."""
+        if self.is_self:
+            return "-"
+        return "caught up" if self.caught_up else f"behind {self.behind}"
+
+
+@dataclass(frozen=True, slots=True)
+class AlertView:
+    node_id: str
+    node_name: str
+    active: bool
+    reason: str
+    set_by: str
+    set_by_name: str
+
+
+@dataclass(frozen=True, slots=True)
+class OperationView:
+    """The operation indicator and who holds command."""
+
+    running: bool = False
+    changed_by: str = ""  # node id, "" if never set
+    changed_by_name: str = ""
+    command_holder: str = ""  # node id, "" if nobody holds command
+    command_holder_name: str = ""
+    holds_command: bool = False  # this console's node holds command
+
+
+# -- pois --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Poi:
+    """A point of interest; `number` is for display ("POI 3") and is the same on every node
+    (creation order for the ids the console makes, see `ConsoleSession.pois`)."""
+
+    poi_id: str
+    number: int
+    label: str
+    x: float
+    y: float
+    status: str
+    designated_by: str
+    designated_by_name: str
+    distance: float | None = None  # metres to the robot the list was sorted for
+    coverage: float | None = None  # fraction of known map cells around it (None: no map)
+
+
+# -- objects, snapshots ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectVersionView:
+    """One concurrent version of an object (`dot` identifies it for `resolve_object`)."""
+
+    dot: str
+    author: str
+    author_name: str
+    deleted: bool
+    title: str = ""
+    notes: str = ""
+    hazard: bool = False
+    edited_ms: int = 0
+    error: str = ""  # why a version outside the ontology could not be read
+
+
+@dataclass(frozen=True, slots=True)
+class StoredObject:
+    """An object of interest as the Stored Objects table and editor show it. When `conflict`
+    is set, the fields are the winning version's and `versions` lists every one."""
+
+    object_id: str
+    title: str
+    hazard: bool
+    notes: str
+    notes_excerpt: str
+    edited_by: str
+    edited_by_name: str
+    edited_ms: int
+    seen_ms: int  # when the snapshot it came from was taken (edited_ms if none is held)
+    snapshot_id: str = ""
+    x: float | None = None
+    y: float | None = None
+    created_by: str = ""
+    conflict: bool = False
+    versions: tuple[ObjectVersionView, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class SnapshotView:
+    """A snapshot for the map markers and the list; the full JPEG is read on demand
+    (`ConsoleSession.snapshot_jpeg`)."""
+
+    snapshot_id: str
+    robot: str
+    robot_name: str
+    pose: Pose
+    poi: str
+    taken_ms: int
+    width: int
+    height: int
+    thumbnail: bytes = field(repr=False)
+
+
+# -- robots ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class AckView:
+    command_id: str
+    state: str  # "accepted", "refused", "in_progress", "done", "failed"
+    reason: str = ""
+    progress: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class CommandView:
+    command_id: str
+    kind: str
+    poi: str = ""
+    issued_by: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class RobotView:
+    """A robot of the team: pose, what it is doing, its latest command and the ack to it."""
+
+    node_id: str
+    name: str
+    kind: str  # "mapper", "surveyor" or ""
+    pose: Pose | None
+    mode: str = ""  # "" until the robot published a status
+    message: str = ""
+    goal: Pose | None = None
+    goal_poi: str = ""
+    path_progress: float = 0.0
+    command: CommandView | None = None
+    ack: AckView | None = None
+
+    @property
+    def acked(self) -> bool:
+        """The latest ack answers the latest command."""
+        return (
+            self.command is not None
+            and self.ack is not None
+            and self.ack.command_id == self.command.command_id
+        )
+
+
+# -- map ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class GridView:
+    """A read-only copy of the occupancy grid (int8 ``[gy, gx]``: -1 unknown, 0..100) with its
+    geometry; satisfies `wm_console.rendering.grid.GridGeometry`."""
+
+    grid: npt.NDArray[np.int8] = field(repr=False)
+    resolution: float
+    origin_x: float
+    origin_y: float
+    tile_size: int
+
+    @property
+    def width(self) -> int:
+        return int(self.grid.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.grid.shape[0])
+
+
+# -- change notices ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Notice:
+    """Something the console shows changed; `merge` coalesces two notices of one kind."""
+
+    def merge(self, later: Notice) -> Notice:
+        return later
+
+
+@dataclass(frozen=True, slots=True)
+class NodesChanged(Notice):
+    """Team info, alerts, people's positions or peers' sync state changed."""
+
+
+@dataclass(frozen=True, slots=True)
+class AlertsChanged(Notice):
+    nodes: frozenset[str] = frozenset()
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, AlertsChanged)
+        return AlertsChanged(self.nodes | later.nodes)
+
+
+@dataclass(frozen=True, slots=True)
+class OperationChanged(Notice):
+    """The operation state or the command holder changed."""
+
+
+@dataclass(frozen=True, slots=True)
+class PoisChanged(Notice):
+    pois: frozenset[str] = frozenset()
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, PoisChanged)
+        return PoisChanged(self.pois | later.pois)
+
+
+@dataclass(frozen=True, slots=True)
+class PositionsChanged(Notice):
+    """Nodes moved (people and robots; robots also raise `RobotsChanged`)."""
+
+    nodes: frozenset[str] = frozenset()
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, PositionsChanged)
+        return PositionsChanged(self.nodes | later.nodes)
+
+
+@dataclass(frozen=True, slots=True)
+class RobotsChanged(Notice):
+    """A robot's pose, status, command or ack changed."""
+
+    robots: frozenset[str] = frozenset()
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, RobotsChanged)
+        return RobotsChanged(self.robots | later.robots)
+
+
+@dataclass(frozen=True, slots=True)
+class MapChanged(Notice):
+    """These tiles changed, or the whole map when `reloaded` (a new meta)."""
+
+    tiles: frozenset[tuple[int, int]] = frozenset()
+    reloaded: bool = False
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, MapChanged)
+        return MapChanged(self.tiles | later.tiles, self.reloaded or later.reloaded)
+
+
+@dataclass(frozen=True, slots=True)
+class AnnotationsChanged(Notice):
+    annotations: frozenset[str] = frozenset()
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, AnnotationsChanged)
+        return AnnotationsChanged(self.annotations | later.annotations)
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectsChanged(Notice):
+    objects: frozenset[str] = frozenset()
+    conflicts: frozenset[str] = frozenset()  # of `objects`, those now in conflict
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, ObjectsChanged)
+        objects = self.objects | later.objects
+        conflicts = (self.conflicts - later.objects) | later.conflicts
+        return ObjectsChanged(objects, conflicts)
+
+
+@dataclass(frozen=True, slots=True)
+class SnapshotsChanged(Notice):
+    snapshots: frozenset[str] = frozenset()
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, SnapshotsChanged)
+        return SnapshotsChanged(self.snapshots | later.snapshots)
+
+
+def excerpt(text: str, limit: int = EXCERPT_MAX) -> str:
+    """The first line of `text`, cut to `limit` characters with an ellipsis."""
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    if len(first) > limit or (first and first != text.strip()):
+        return first[: limit - 1].rstrip() + "…"
+    return first

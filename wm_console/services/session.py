@@ -1,0 +1,903 @@
+"""`ConsoleSession`: the console's one door to the world model (no Textual here).
+
+A session wraps a `WorldStore` (a live `wmds.aio.Node`, or a client of a node's REST API) and,
+when embedded, the live `Node` itself for the peers' sync state. Queries turn the local store
+into the immutable view models of `wm_console.services.models`; actions are the seed's Table 1
+actions of each role, checked against the role (and, for the commander's actions, against who
+holds command) before anything is written, and refused with `ActionRefused` naming why.
+
+Who may do what (`PERMISSIONS`):
+
+- everyone: update_position, start_alert, clear_own_alert;
+- commander: assume_command; holding command: release_command, clear_all_alerts,
+  start_operation, stop_operation, designate_poi, remove_poi, store_object_from_snapshot
+  (the seed's "Assume Command enables the commander functionality");
+- operator: goto_poi, take_snapshot, teleop, stop_robot, set_initial_pose (only its own robot
+  when the session was given one);
+- analyst and commander: update_object, resolve_object.
+
+``await session.start()`` (or ``async with``) subscribes the topics the console shows,
+publishes this node's team info, starts the grid subscriber and watches; `changes()` then
+yields coalesced past-tense notices (`NodesChanged`, `PoisChanged`, `MapChanged`, ...) for the
+app to turn into messages. Everything runs on the event loop's thread, like the node.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import re
+import secrets
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, Protocol
+
+import numpy as np
+
+from wm_console.services.models import (
+    ROLES,
+    AckView,
+    ActionFailed,
+    ActionRefused,
+    AlertsChanged,
+    AlertView,
+    AnnotationsChanged,
+    CommandView,
+    ConsoleRole,
+    GridView,
+    MapChanged,
+    NodesChanged,
+    NodeStatus,
+    Notice,
+    ObjectsChanged,
+    ObjectVersionView,
+    OperationChanged,
+    OperationView,
+    Poi,
+    PoisChanged,
+    Pose,
+    PositionsChanged,
+    RobotsChanged,
+    RobotView,
+    SnapshotsChanged,
+    SnapshotView,
+    StoredObject,
+    excerpt,
+)
+from wmds.core.events import KeyChanged
+from wmds.services import objects as odb
+from wmds.services import ontology as o
+from wmds.services.grid import GridSubscriber, GridUpdate
+from wmds.services.snapshots import SnapshotStore
+from wmds.services.store import ChangeStream, WorldStore
+from wmds.services.world import WorldModel, now_ms
+
+log = logging.getLogger("wm_console.services")
+
+CONSOLE_TOPICS = (
+    o.TEAM, o.POSITIONS, o.ALERTS, o.OPERATION, o.POIS, o.COMMANDS, o.TELEOP, o.MAP,
+    o.ANNOTATIONS, o.SNAPSHOTS, o.OBJECTS,
+)  # fmt: skip
+PEER_POLL_S = 1.0  # how often the peers' sync state is looked at
+STALE_S = 3.0  # a peer not heard for this long is shown as stale (a NodesChanged when crossed)
+COVERAGE_RADIUS_M = 1.0  # map coverage is measured in this radius around a POI
+ROBOT_ROLES = ("robot", "sim")
+_POI_ID = re.compile(r"^poi-(\d{13})-")
+
+ALL: frozenset[ConsoleRole] = frozenset(ROLES)
+COMMANDER: frozenset[ConsoleRole] = frozenset({"commander"})
+OPERATOR: frozenset[ConsoleRole] = frozenset({"operator"})
+EDITORS: frozenset[ConsoleRole] = frozenset({"commander", "analyst"})
+
+# action -> (roles allowed, needs command held, what it does: for the refusal message)
+PERMISSIONS: dict[str, tuple[frozenset[ConsoleRole], bool, str]] = {
+    "update_position": (ALL, False, "update their position"),
+    "start_alert": (ALL, False, "start an alert"),
+    "clear_own_alert": (ALL, False, "clear their alert"),
+    "assume_command": (COMMANDER, False, "assume command"),
+    "release_command": (COMMANDER, True, "release command"),
+    "clear_all_alerts": (COMMANDER, True, "clear all alerts"),
+    "start_operation": (COMMANDER, True, "start the operation"),
+    "stop_operation": (COMMANDER, True, "stop the operation"),
+    "designate_poi": (COMMANDER, True, "designate a POI"),
+    "remove_poi": (COMMANDER, True, "remove a POI"),
+    "store_object_from_snapshot": (COMMANDER, True, "store an object of interest"),
+    "goto_poi": (OPERATOR, False, "send a robot to a POI"),
+    "take_snapshot": (OPERATOR, False, "command a snapshot"),
+    "teleop": (OPERATOR, False, "teleoperate a robot"),
+    "stop_robot": (OPERATOR, False, "stop a robot"),
+    "set_initial_pose": (OPERATOR, False, "set a robot's initial pose"),
+    "update_object": (EDITORS, False, "edit an object of interest"),
+    "resolve_object": (EDITORS, False, "resolve an object's concurrent versions"),
+}
+
+
+class PeerSource(Protocol):
+    """What the session needs of a live node: its peers with their sync state."""
+
+    def peers(self) -> list[Any]: ...  # `wmds.aio.node.PeerStatus`
+
+
+class ObjectInConflict(ActionFailed):
+    """An edit was refused because the object holds concurrent versions: resolve it first."""
+
+    def __init__(self, message: str, obj: StoredObject | None) -> None:
+        super().__init__(message)
+        self.obj = obj
+
+
+class ChangeFeed:
+    """``async for notice in session.changes()``: notices coalesced while the reader is busy
+    (one pending notice per kind, merged), in the order the kinds first became pending."""
+
+    def __init__(self, on_close: Callable[[ChangeFeed], None]) -> None:
+        self._pending: dict[type[Notice], Notice] = {}
+        self._ready = asyncio.Event()
+        self._closed = False
+        self._on_close = on_close
+
+    def push(self, notice: Notice) -> None:
+        if self._closed:
+            return
+        kind = type(notice)
+        held = self._pending.get(kind)
+        self._pending[kind] = notice if held is None else held.merge(notice)
+        self._ready.set()
+
+    def drain(self) -> list[Notice]:
+        """Every pending notice, now (without waiting)."""
+        notices = list(self._pending.values())
+        self._pending.clear()
+        return notices
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._ready.set()
+            self._on_close(self)
+
+    def __aiter__(self) -> ChangeFeed:
+        return self
+
+    async def __anext__(self) -> Notice:
+        while True:
+            if self._pending:
+                kind = next(iter(self._pending))
+                return self._pending.pop(kind)
+            if self._closed:
+                raise StopAsyncIteration
+            self._ready.clear()
+            await self._ready.wait()
+
+    async def aclose(self) -> None:
+        self.close()
+
+
+class ConsoleSession:
+    """``async with ConsoleSession(node, node, role="commander") as session: ...``.
+
+    `store` is where reads and writes go; `node` (optional) gives the peers' sync state for
+    the node view; `robot` is the robot (node id or name) an operator's console commands.
+    """
+
+    def __init__(
+        self, store: WorldStore, node: PeerSource | None = None, *, role: ConsoleRole,
+        robot: str | None = None, name: str | None = None, peer_poll: float = PEER_POLL_S,
+    ) -> None:  # fmt: skip
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {', '.join(ROLES)}, not {role!r}")
+        self.store = store
+        self.node = node
+        self.role: ConsoleRole = role
+        self.robot = robot
+        self.name = store.name if name is None else name
+        self.world = WorldModel(store)
+        self.objects_db = odb.ObjectDatabase(self.world)
+        self.shots = SnapshotStore(self.world)
+        self.grid_subscriber = GridSubscriber(store)
+        self._peer_poll = peer_poll
+        self._feeds: list[ChangeFeed] = []
+        self._callbacks: list[Callable[[Notice], None]] = []
+        self._watches: list[ChangeStream] = []
+        self._tasks: list[asyncio.Task[None]] = []
+        self._remove_grid_listener: Callable[[], None] | None = None
+        self._started = False
+
+    @property
+    def node_id(self) -> str:
+        return self.store.node_id
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    async def start(self, *, subscribe: bool = True, publish_info: bool = True) -> None:
+        """Subscribe the console's topics, publish this node's info, start watching."""
+        if self._started:
+            return
+        self._started = True
+        if subscribe:
+            for topic in CONSOLE_TOPICS:
+                self.store.subscribe(topic)
+        if publish_info:
+            info = self.world.info(self.node_id)
+            if info is None or (info.role, info.name) != (self.role, self.name):
+                self.world.set_info(self.role, name=self.name)
+        pumps: list[tuple[str, str, Callable[[KeyChanged], Iterable[Notice]]]] = [
+            (o.TEAM, o.NODES_PREFIX, self._on_team),
+            (o.POSITIONS, o.NODES_PREFIX, self._on_position),
+            (o.ALERTS, o.NODES_PREFIX, self._on_alert),
+            (o.OPERATION, "/", lambda _: (OperationChanged(),)),
+            (o.POIS, o.POIS_PREFIX, self._on_poi),
+            (o.COMMANDS, o.ROBOTS_PREFIX, self._on_command),
+            (o.ANNOTATIONS, o.ANNOTATIONS_PREFIX, self._on_annotation),
+            (o.SNAPSHOTS, o.SNAPSHOTS_PREFIX, self._on_snapshot),
+            (o.OBJECTS, o.OBJECTS_PREFIX, self._on_object),
+        ]
+        for topic, prefix, convert in pumps:  # every watch first: nothing written is missed
+            watch = self.store.topic(topic).watch(prefix)
+            self._watches.append(watch)
+            self._tasks.append(
+                asyncio.create_task(self._pump(watch, convert), name=f"console-{topic}")
+            )
+        self._remove_grid_listener = self.grid_subscriber.add_listener(self._on_grid)
+        await self.grid_subscriber.start()
+        if self.node is not None:
+            self._tasks.append(asyncio.create_task(self._poll_peers(), name="console-peers"))
+
+    async def close(self) -> None:
+        for watch in self._watches:
+            watch.close()
+        self._watches.clear()
+        tasks, self._tasks = self._tasks, []
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self._remove_grid_listener is not None:
+            self._remove_grid_listener()
+            self._remove_grid_listener = None
+        await self.grid_subscriber.close()
+        for feed in list(self._feeds):
+            feed.close()
+        self._started = False
+
+    async def __aenter__(self) -> ConsoleSession:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # -- change notices ----------------------------------------------------------------------
+
+    def changes(self) -> ChangeFeed:
+        """Notices from now on (``async for``; close it, or close the session, to end it)."""
+        feed = ChangeFeed(self._feeds.remove)
+        self._feeds.append(feed)
+        return feed
+
+    def on_change(self, callback: Callable[[Notice], None]) -> Callable[[], None]:
+        """Call `callback(notice)` for every notice (not coalesced); returns its remover."""
+        self._callbacks.append(callback)
+        return lambda: self._callbacks.remove(callback) if callback in self._callbacks else None
+
+    def _emit(self, notices: Iterable[Notice]) -> None:
+        for notice in notices:
+            for feed in self._feeds:
+                feed.push(notice)
+            for callback in list(self._callbacks):
+                try:
+                    callback(notice)
+                except Exception:
+                    log.exception("a change callback failed")
+
+    async def _pump(
+        self, watch: ChangeStream, convert: Callable[[KeyChanged], Iterable[Notice]]
+    ) -> None:
+        async for change in watch:
+            try:
+                notices = list(convert(change))
+            except o.OntologyError as exc:  # a key outside the ontology: nothing to show
+                log.warning("skipping change of %s: %s", change.key, exc)
+                continue
+            self._emit(notices)
+
+    def _on_team(self, change: KeyChanged) -> Iterable[Notice]:
+        node = o.key_param(o.TEAM, change.key, "node")
+        return (NodesChanged(), RobotsChanged(frozenset({node})))
+
+    def _on_position(self, change: KeyChanged) -> Iterable[Notice]:
+        node = o.key_param(o.POSITIONS, change.key, "node")
+        notices: list[Notice] = [PositionsChanged(frozenset({node}))]
+        info = self._info(node)
+        if info is not None and info.role in ROBOT_ROLES:
+            notices.append(RobotsChanged(frozenset({node})))
+        return notices
+
+    def _on_alert(self, change: KeyChanged) -> Iterable[Notice]:
+        node = o.key_param(o.ALERTS, change.key, "node")
+        return (AlertsChanged(frozenset({node})), NodesChanged())
+
+    def _on_poi(self, change: KeyChanged) -> Iterable[Notice]:
+        return (PoisChanged(frozenset({o.key_param(o.POIS, change.key, "id")})),)
+
+    def _on_command(self, change: KeyChanged) -> Iterable[Notice]:
+        return (RobotsChanged(frozenset({o.key_param(o.COMMANDS, change.key, "robot")})),)
+
+    def _on_annotation(self, change: KeyChanged) -> Iterable[Notice]:
+        ident = o.key_param(o.ANNOTATIONS, change.key, "id")
+        return (AnnotationsChanged(frozenset({ident})),)
+
+    def _on_snapshot(self, change: KeyChanged) -> Iterable[Notice]:
+        ident = o.key_param(o.SNAPSHOTS, change.key, "id")
+        return (SnapshotsChanged(frozenset({ident})),)
+
+    def _on_object(self, change: KeyChanged) -> Iterable[Notice]:
+        ident = frozenset({o.key_param(o.OBJECTS, change.key, "id")})
+        conflict = change.entry is not None and len(change.entry.versions) > 1
+        return (ObjectsChanged(ident, ident if conflict else frozenset()),)
+
+    def _on_grid(self, update: GridUpdate) -> None:
+        self._emit((MapChanged(frozenset(update.tiles), update.reloaded),))
+
+    async def _poll_peers(self) -> None:
+        seen: object = None
+        while True:
+            try:
+                state = self._peer_state()
+            except Exception:  # the node stopped under us: keep the last state shown
+                state = seen
+            if seen is not None and state != seen:
+                self._emit((NodesChanged(),))
+            seen = state
+            await asyncio.sleep(self._peer_poll)
+
+    def _peer_state(self) -> object:
+        assert self.node is not None
+        return tuple(
+            sorted(
+                (
+                    peer.node_id,
+                    peer.last_heard_s > STALE_S,
+                    tuple(sorted((t, s.caught_up, s.behind) for t, s in peer.sync.items())),
+                )
+                for peer in self.node.peers()
+            )
+        )
+
+    # -- permissions -------------------------------------------------------------------------
+
+    def holds_command(self) -> bool:
+        holder = self.world.command_holder()
+        return holder is not None and holder.holder == self.node_id
+
+    def allowed(self, action: str) -> bool:
+        """Whether `action` (a `PERMISSIONS` name) can be done now (for enabling buttons)."""
+        try:
+            self._require(action)
+        except ActionRefused:
+            return False
+        return True
+
+    def actions(self) -> list[str]:
+        """The actions of this console's role (for the help screen and command palette)."""
+        return [name for name, (roles, _, _) in PERMISSIONS.items() if self.role in roles]
+
+    def _require(self, action: str) -> None:
+        roles, needs_command, what = PERMISSIONS[action]
+        if self.role not in roles:
+            who = " or ".join(f"the {r}" if r == "commander" else f"an {r}" for r in sorted(roles))
+            raise ActionRefused(f"only {who} can {what} (this console is the {self.role}'s)")
+        if needs_command and not self.holds_command():
+            holder = self.world.command_holder()
+            now = (
+                f"{holder.holder_name or holder.holder} holds it"
+                if holder is not None and holder.holder
+                else "nobody holds it"
+            )
+            raise ActionRefused(
+                f"only the commander holding command can {what}: assume command first ({now})"
+            )
+
+    # -- queries -----------------------------------------------------------------------------
+
+    def nodes(self) -> list[NodeStatus]:
+        """Every node of the team known here (its info, a peer's beacon, or this node)."""
+        team = self.world.team()
+        alerts = self.world.alerts(active_only=False)
+        locations = self.world.locations()
+        peers = {peer.node_id: peer for peer in self._peers()}
+        found = []
+        for node_id in set(team) | set(peers) | {self.node_id}:
+            info = team.get(node_id)
+            peer = peers.get(node_id)
+            is_self = node_id == self.node_id
+            alert = alerts.get(node_id)
+            sync = list(peer.sync.values()) if peer is not None else []
+            name = info.name if info is not None else (peer.name if peer is not None else "")
+            role = info.role if info is not None else (peer.role if peer is not None else "")
+            if is_self and not role:
+                role = self.role
+            found.append(
+                NodeStatus(
+                    node_id=node_id,
+                    name=name or (self.name if is_self else node_id),
+                    role=role,
+                    is_self=is_self,
+                    alert_active=alert is not None and alert.active,
+                    alert_reason=alert.reason if alert is not None and alert.active else "",
+                    last_heard_s=0.0 if is_self else (peer.last_heard_s if peer else None),
+                    caught_up=is_self
+                    or self.node is None
+                    or (peer is not None and all(s.caught_up for s in sync)),
+                    behind=sum(s.behind for s in sync),
+                    robot_kind=info.robot_kind if info is not None else "",
+                    pose=_pose(locations.get(node_id)),
+                )
+            )
+        return sorted(found, key=lambda n: (not n.is_self, n.name.lower(), n.node_id))
+
+    def alerts(self, *, active_only: bool = True) -> list[AlertView]:
+        names = self._names()
+        return [
+            AlertView(
+                node,
+                names.get(node, node),
+                a.active,
+                a.reason,
+                a.set_by,
+                names.get(a.set_by, a.set_by),
+            )
+            for node, a in sorted(self.world.alerts(active_only=active_only).items())
+        ]
+
+    def operation(self) -> OperationView:
+        state = self.world.operation()
+        holder = self.world.command_holder()
+        names = self._names()
+        changed_by = state.changed_by if state is not None else ""
+        holder_id = holder.holder if holder is not None else ""
+        holder_name = (holder.holder_name if holder is not None else "") or names.get(holder_id, "")
+        return OperationView(
+            running=state is not None and state.running,
+            changed_by=changed_by,
+            changed_by_name=names.get(changed_by, changed_by),
+            command_holder=holder_id,
+            command_holder_name=holder_name or holder_id,
+            holds_command=bool(holder_id) and holder_id == self.node_id,
+        )
+
+    def pois(self, robot: str | None = None, *, include_removed: bool = False) -> list[Poi]:
+        """POIs numbered for display, sorted by distance to `robot` (this console's robot by
+        default) when its position is held, else by number.
+
+        Numbers rank every POI held (removed ones too, so numbers never shift on a removal)
+        by creation time for the ids this console makes (``poi-<ms>-<hex>``), then by id: the
+        same on every node holding the same POIs.
+        """
+        held = self.world.pois(include_removed=True)
+        numbers = {pid: n for n, pid in enumerate(sorted(held, key=_poi_order), start=1)}
+        origin = self._robot_location(robot)
+        names = self._names()
+        grid = self.grid_subscriber.grid
+        found = []
+        for pid, poi in held.items():
+            if poi.status == "removed" and not include_removed:
+                continue
+            distance = None if origin is None else math.hypot(poi.x - origin.x, poi.y - origin.y)
+            found.append(
+                Poi(
+                    poi_id=pid,
+                    number=numbers[pid],
+                    label=poi.label,
+                    x=poi.x,
+                    y=poi.y,
+                    status=poi.status,
+                    designated_by=poi.designated_by,
+                    designated_by_name=names.get(poi.designated_by, poi.designated_by),
+                    distance=distance,
+                    coverage=None if grid is None else _coverage(grid, poi.x, poi.y),
+                )
+            )
+        return sorted(found, key=lambda p: (p.distance is None, p.distance or 0.0, p.number))
+
+    def poi(self, poi_id: str) -> Poi | None:
+        return next((p for p in self.pois(include_removed=True) if p.poi_id == poi_id), None)
+
+    def objects(self) -> list[StoredObject]:
+        """Every object of interest held, most recently seen first."""
+        names = self._names()
+        shots = self._snapshot_times()
+        found = [_object_view(obj, names, shots) for obj in self.objects_db.list()]
+        return sorted(
+            (obj for obj in found if obj is not None), key=lambda x: (-x.seen_ms, x.object_id)
+        )
+
+    def object(self, object_id: str) -> StoredObject | None:
+        obj = self.objects_db.get(object_id)
+        return None if obj is None else _object_view(obj, self._names(), self._snapshot_times())
+
+    def snapshots(self) -> list[SnapshotView]:
+        """Every snapshot held, oldest first."""
+        names = self._names()
+        return [_snapshot_view(shot.snapshot_id, shot.value, names) for shot in self.shots.list()]
+
+    def snapshot(self, snapshot_id: str) -> SnapshotView | None:
+        shot = self.shots.get(snapshot_id)
+        return None if shot is None else _snapshot_view(snapshot_id, shot.value, self._names())
+
+    def snapshot_jpeg(self, snapshot_id: str) -> bytes | None:
+        """The full JPEG of a snapshot (for the viewer), None if not held."""
+        shot = self.shots.get(snapshot_id)
+        return None if shot is None else shot.jpeg
+
+    def robots(self) -> list[RobotView]:
+        """Every robot of the team (nodes whose info says robot or sim), by name."""
+        found = []
+        for node_id, info in self.world.team().items():
+            if info.role in ROBOT_ROLES:
+                found.append(self._robot_view(node_id, info))
+        return sorted(found, key=lambda r: (r.name.lower(), r.node_id))
+
+    def robot_view(self, robot: str | None = None) -> RobotView | None:
+        """One robot (this console's by default), None if it is not known here."""
+        try:
+            node_id = self._robot_id(robot)
+        except ActionFailed:
+            return None
+        return self._robot_view(node_id, self._info(node_id))
+
+    def grid(self) -> GridView | None:
+        """A read-only copy of the map, None until its meta is held (needs `start`)."""
+        grid = self.grid_subscriber.grid
+        if grid is None:
+            return None
+        cells = grid.data.copy()
+        cells.flags.writeable = False
+        meta = grid.meta
+        return GridView(cells, meta.resolution, meta.origin_x, meta.origin_y, meta.tile_size)
+
+    # -- actions for everyone ----------------------------------------------------------------
+
+    def update_position(self, x: float, y: float, heading: float = 0.0) -> Pose:
+        """This person's position, picked on the map."""
+        self._require("update_position")
+        location = self._do(lambda: self.world.set_location(x, y, heading, source="manual"))
+        return Pose(location.x, location.y, location.heading, location.source, location.stamp_ms)
+
+    def start_alert(self, reason: str) -> AlertView:
+        self._require("start_alert")
+        reason = reason.strip()
+        if not reason:
+            raise ActionFailed("an alert needs a reason")
+        alert = self._do(lambda: self.world.start_alert(reason))
+        return AlertView(self.node_id, self.name, True, alert.reason, self.node_id, self.name)
+
+    def clear_own_alert(self) -> None:
+        self._require("clear_own_alert")
+        self._do(lambda: self.world.clear_alert())
+
+    # -- commander ---------------------------------------------------------------------------
+
+    def assume_command(self) -> OperationView:
+        self._require("assume_command")
+        self._do(lambda: self.world.assume_command(self.name))
+        return self.operation()
+
+    def release_command(self) -> OperationView:
+        self._require("release_command")
+        self._do(self.world.release_command)
+        return self.operation()
+
+    def clear_all_alerts(self) -> list[str]:
+        """Clear every active alert; returns the node ids cleared."""
+        self._require("clear_all_alerts")
+        return self._do(self.world.clear_all_alerts)
+
+    def start_operation(self) -> OperationView:
+        self._require("start_operation")
+        self._do(lambda: self.world.set_operation(True))
+        return self.operation()
+
+    def stop_operation(self) -> OperationView:
+        self._require("stop_operation")
+        self._do(lambda: self.world.set_operation(False))
+        return self.operation()
+
+    def designate_poi(self, x: float, y: float, label: str = "") -> Poi:
+        self._require("designate_poi")
+        poi_id = f"poi-{now_ms():013d}-{secrets.token_hex(2)}"
+        self._do(lambda: self.world.add_poi(x, y, label.strip(), poi_id=poi_id))
+        poi = self.poi(poi_id)
+        assert poi is not None
+        return poi
+
+    def remove_poi(self, poi_id: str) -> None:
+        self._require("remove_poi")
+        if self.world.poi(poi_id) is None:
+            raise ActionFailed(f"no POI {poi_id!r} is held here")
+        self._do(lambda: self.world.remove_poi(poi_id))
+
+    def store_object_from_snapshot(
+        self, snapshot_id: str, title: str, notes: str = "", hazard: bool = False
+    ) -> StoredObject:
+        """Mark a snapshot as an object of interest (linked to it, at the robot's pose)."""
+        self._require("store_object_from_snapshot")
+        title = title.strip()
+        if not title:
+            raise ActionFailed("an object of interest needs a title")
+        stored = self._do(
+            lambda: self.objects_db.create_from_snapshot(
+                snapshot_id, title, notes=notes, hazard=hazard
+            )
+        )
+        view = self.object(stored.object_id)
+        assert view is not None
+        return view
+
+    # -- operator ----------------------------------------------------------------------------
+
+    def goto_poi(self, robot: str | None, poi_id: str) -> CommandView:
+        """Command `robot` (this console's by default) to drive to a POI."""
+        self._require("goto_poi")
+        target = self._commanded_robot(robot)
+        poi = self.world.poi(poi_id)
+        if poi is None or poi.status == "removed":
+            raise ActionFailed(f"no POI {poi_id!r} is held here (or it was removed)")
+        command = self._do(lambda: self.world.send_command(target, "goto_poi", poi=poi_id))
+        return _command_view(command)
+
+    def take_snapshot(self, robot: str | None = None, poi: str = "") -> CommandView:
+        """Command `robot` to take a snapshot (for `poi`, its goal POI by default)."""
+        self._require("take_snapshot")
+        target = self._commanded_robot(robot)
+        if not poi:
+            status = self.world.status_of(target)
+            poi = status.goal.poi if status is not None and status.goal is not None else ""
+        command = self._do(lambda: self.world.send_command(target, "snapshot", poi=poi or None))
+        return _command_view(command)
+
+    def teleop(self, robot: str | None, linear: float, angular: float) -> None:
+        """Drive `robot` at `linear` m/s and `angular` rad/s (send at a steady rate)."""
+        self._require("teleop")
+        target = self._commanded_robot(robot)
+        self._do(lambda: self.world.teleop(target, linear, angular))
+
+    def stop_robot(self, robot: str | None = None) -> CommandView:
+        """Zero velocity and a stop command."""
+        self._require("stop_robot")
+        target = self._commanded_robot(robot)
+        self._do(lambda: self.world.teleop(target, 0.0, 0.0))
+        return _command_view(self._do(lambda: self.world.send_command(target, "stop")))
+
+    def set_initial_pose(
+        self, robot: str | None, x: float, y: float, heading: float
+    ) -> CommandView:
+        """Give `robot` an initial pose estimate (picked on the map)."""
+        self._require("set_initial_pose")
+        target = self._commanded_robot(robot)
+        command = self._do(
+            lambda: self.world.send_command(target, "initial_pose", x=x, y=y, heading=heading)
+        )
+        return _command_view(command)
+
+    # -- analyst (and commander) -------------------------------------------------------------
+
+    def update_object(
+        self, object_id: str, *, title: str | None = None, notes: str | None = None,
+        hazard: bool | None = None,
+    ) -> StoredObject:  # fmt: skip
+        """Edit an object; `ObjectInConflict` if it holds concurrent versions."""
+        self._require("update_object")
+        if title is not None and not title.strip():
+            raise ActionFailed("an object of interest needs a title")
+        try:
+            self.objects_db.update(object_id, title=title, notes=notes, hazard=hazard)
+        except odb.ConflictError as exc:
+            raise ObjectInConflict(str(exc), self.object(object_id)) from None
+        except (odb.ObjectError, o.OntologyError) as exc:
+            raise ActionFailed(str(exc)) from None
+        view = self.object(object_id)
+        assert view is not None
+        return view
+
+    def resolve_object(
+        self, object_id: str, *, choose: str | None = None,
+        merge: Mapping[str, Any] | None = None,
+    ) -> StoredObject:  # fmt: skip
+        """End a conflict: keep the version whose `dot` is `choose`, or write `merge` (fields
+        on top of the winning version). Supersedes every version held."""
+        self._require("resolve_object")
+        if (choose is None) == (merge is None):
+            raise ActionFailed("pick one version (choose) or give merged fields (merge)")
+        current = self.objects_db.get(object_id)
+        if current is None:
+            raise ActionFailed(f"object {object_id!r} is not held here")
+        chosen: odb.ObjectVersion | Mapping[str, Any]
+        if choose is not None:
+            version = next((v for v in current.versions if str(v.dot) == choose), None)
+            if version is None:
+                raise ActionFailed(f"object {object_id!r} has no version {choose!r} any more")
+            chosen = version
+        else:
+            assert merge is not None
+            chosen = merge
+        try:
+            self.objects_db.resolve(object_id, chosen)
+        except (odb.ObjectError, o.OntologyError, ValueError) as exc:
+            raise ActionFailed(str(exc)) from None
+        view = self.object(object_id)
+        assert view is not None
+        return view
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _do(self, write: Callable[[], Any]) -> Any:
+        """Run a write, turning bad input into `ActionFailed` (the message names the field)."""
+        try:
+            return write()
+        except (o.OntologyError, odb.ObjectError, KeyError) as exc:
+            raise ActionFailed(str(exc).strip("'\"")) from None
+
+    def _peers(self) -> list[Any]:
+        if self.node is None:
+            return []
+        try:
+            return self.node.peers()
+        except Exception:  # a stopped node has no peers to show
+            return []
+
+    def _info(self, node: str) -> o.NodeInfo | None:
+        try:
+            return self.world.info(node)
+        except o.OntologyError:
+            return None
+
+    def _names(self) -> dict[str, str]:
+        names = {node: info.name for node, info in self.world.team().items()}
+        names.setdefault(self.node_id, self.name)
+        return names
+
+    def _robot_id(self, robot: str | None) -> str:
+        """The node id of `robot` (an id or a name; this console's robot if None)."""
+        wanted = robot if robot is not None else self.robot
+        if not wanted:
+            raise ActionFailed("no robot given (start the console with --robot NAME)")
+        team = self.world.team()
+        if wanted in team:
+            return wanted
+        matches = [
+            node for node, info in team.items()
+            if info.role in ROBOT_ROLES and info.name.lower() == wanted.lower()
+        ]  # fmt: skip
+        if len(matches) == 1:
+            return matches[0]
+        if matches:
+            raise ActionFailed(f"several robots are called {wanted!r}: use a node id")
+        raise ActionFailed(f"robot {wanted!r} is not known here (its info has not arrived)")
+
+    def _commanded_robot(self, robot: str | None) -> str:
+        target = self._robot_id(robot)
+        if self.robot is not None and robot is not None and target != self._robot_id(None):
+            raise ActionRefused(f"this console commands {self.robot} only, not {robot}")
+        return target
+
+    def _robot_location(self, robot: str | None) -> o.Location | None:
+        if robot is None and self.robot is None:
+            return None
+        try:
+            return self.world.location(self._robot_id(robot))
+        except (ActionFailed, o.OntologyError):
+            return None
+
+    def _robot_view(self, node_id: str, info: o.NodeInfo | None) -> RobotView:
+        status = self.world.status_of(node_id)
+        command = self.world.command(node_id)
+        ack = self.world.ack_of(node_id)
+        goal = status.goal if status is not None else None
+        return RobotView(
+            node_id=node_id,
+            name=info.name if info is not None else node_id,
+            kind=info.robot_kind if info is not None else "",
+            pose=_pose(self.world.location(node_id)),
+            mode=status.mode if status is not None else "",
+            message=status.message if status is not None else "",
+            goal=Pose(goal.x, goal.y) if goal is not None else None,
+            goal_poi=goal.poi if goal is not None else "",
+            path_progress=status.path_progress if status is not None else 0.0,
+            command=_command_view(command) if command is not None else None,
+            ack=AckView(ack.command_id, ack.state, ack.reason, ack.progress) if ack else None,
+        )
+
+    def _snapshot_times(self) -> dict[str, int]:
+        times = {}
+        for sid in self.shots.ids():
+            try:
+                shot = self.shots.get(sid)
+            except o.OntologyError:
+                continue
+            if shot is not None:
+                times[sid] = shot.value.taken_ms
+        return times
+
+
+# -- conversions -------------------------------------------------------------------------------
+
+
+def _pose(location: o.Location | None) -> Pose | None:
+    if location is None:
+        return None
+    return Pose(location.x, location.y, location.heading, location.source, location.stamp_ms)
+
+
+def _poi_order(poi_id: str) -> tuple[int, int, str]:
+    found = _POI_ID.match(poi_id)
+    return (0, int(found.group(1)), poi_id) if found else (1, 0, poi_id)
+
+
+def _coverage(grid: Any, x: float, y: float) -> float:
+    meta = grid.meta
+    gx, gy = meta.world_to_grid(x, y)
+    r = max(1, round(COVERAGE_RADIUS_M / meta.resolution))
+    window = grid.data[max(0, gy - r) : gy + r + 1, max(0, gx - r) : gx + r + 1]
+    if window.size == 0:
+        return 0.0
+    return float(np.count_nonzero(window != -1)) / float(window.size)
+
+
+def _command_view(command: o.RobotCommand) -> CommandView:
+    return CommandView(command.id, command.kind, command.poi or "", command.issued_by)
+
+
+def _snapshot_view(sid: str, value: o.SnapshotValue, names: Mapping[str, str]) -> SnapshotView:
+    return SnapshotView(
+        snapshot_id=sid,
+        robot=value.robot,
+        robot_name=names.get(value.robot, value.robot),
+        pose=Pose(value.x, value.y, value.heading),
+        poi=value.poi,
+        taken_ms=value.taken_ms,
+        width=value.width,
+        height=value.height,
+        thumbnail=value.thumb,
+    )
+
+
+def _object_view(
+    obj: odb.StoredObject, names: Mapping[str, str], shots: Mapping[str, int]
+) -> StoredObject | None:
+    versions = tuple(
+        ObjectVersionView(
+            dot=str(v.dot),
+            author=v.author,
+            author_name=names.get(v.author, v.author),
+            deleted=v.deleted,
+            title=v.value.title if v.value is not None else "",
+            notes=v.value.notes if v.value is not None else "",
+            hazard=v.value.hazard if v.value is not None else False,
+            edited_ms=v.value.edited_ms if v.value is not None else 0,
+            error=v.error,
+        )
+        for v in obj.versions
+    )
+    value = obj.value or next((v.value for v in obj.versions if v.value is not None), None)
+    if value is None:
+        return None
+    return StoredObject(
+        object_id=obj.object_id,
+        title=value.title,
+        hazard=value.hazard,
+        notes=value.notes,
+        notes_excerpt=excerpt(value.notes),
+        edited_by=value.edited_by,
+        edited_by_name=names.get(value.edited_by, value.edited_by),
+        edited_ms=value.edited_ms,
+        seen_ms=shots.get(value.snapshot, value.edited_ms),
+        snapshot_id=value.snapshot,
+        x=value.x,
+        y=value.y,
+        created_by=value.created_by,
+        conflict=obj.conflict is not None,
+        versions=versions,
+    )
