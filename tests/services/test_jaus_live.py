@@ -78,6 +78,18 @@ async def next_report(
             return message
 
 
+def an_object(title: str, **fields: object) -> dict[str, object]:
+    """A value the ontology accepts in topic `objects`."""
+    base = {"title": title, "notes": "", "hazard": False, "snapshot": "", "created_by": "c1",
+            "edited_by": "c1", "edited_ms": 1}  # fmt: skip
+    return {**base, **fields}
+
+
+def a_poi(label: str) -> dict[str, object]:
+    """A value the ontology accepts in topic `pois`."""
+    return {"x": 1.0, "y": 2.0, "label": label, "designated_by": "c1", "status": "open"}
+
+
 async def test_figure_2_subscribe_then_publish_is_delivered(make_node: MakeNode) -> None:
     left = await make_node("left", topics=frozenset({"team"}), jaus_id="1.1")
     right = await make_node("right", topics=frozenset({"team", "objects"}), jaus_id="1.2.0")
@@ -109,7 +121,7 @@ async def test_figure_2_subscribe_then_publish_is_delivered(make_node: MakeNode)
         assert mine is not None and mine["topics"] == ["objects"]
 
         # 3. Later the right WM Object Database service publishes on the topic.
-        value = {"title": "suspicious box", "hazard": True, "image": b"\xff\xd8"}
+        value = an_object("suspicious box", hazard=True)
         done = db_right.publish("objects", "/objects/o1", value)
         assert done is not None and done.code == Code.CONFIRM_PUBLISH, done
 
@@ -139,23 +151,22 @@ async def test_late_subscriber_gets_current_state_and_prefix_filter(make_node: M
     async with TransportService(a) as ts_a, TransportService(b) as ts_b:
         writer = ts_a.connect("3.1.9")
         for i in range(3):
-            assert writer.publish("pois", f"/pois/p{i}", {"label": f"door {i}"}) is not None
-        writer.publish("pois", "/other/x", {"label": "elsewhere"})
+            assert writer.publish("pois", f"/pois/p{i}", a_poi(f"door {i}")) is not None
+        writer.publish("pois", "/pois/x", a_poi("elsewhere"))
         two = ts_b.connect("3.2.5")
         three = ts_b.connect("3.2.6")
-        assert two.subscribe("pois", "/pois") is not None
+        assert two.subscribe("pois", "/pois/p1") is not None
         assert three.subscribe("pois", initial=False) is not None
-        got: dict[str, object] = {}
-        while len(got) < 3:
-            message = await two.receive(5.0)
-            assert message["key"].startswith("/pois/")
-            got[message["key"]] = message["value"]
-        assert got == {f"/pois/p{i}": {"label": f"door {i}"} for i in range(3)}
-        writer.publish("pois", "/other/y", {"label": "late"})
-        late = await next_report(three, "pois", "/other/y")
-        assert late["value"] == {"label": "late"}
-        while not two.inbox.empty():  # its prefix keeps /other out
-            assert two.inbox.get_nowait()["key"].startswith("/pois/")
+        message = await two.receive(5.0)
+        assert message["key"] == "/pois/p1" and message["value"] == a_poi("door 1")
+        writer.publish("pois", "/pois/y", a_poi("late"))
+        late = await next_report(three, "pois", "/pois/y")
+        assert late["value"] == a_poi("late")
+        writer.publish("pois", "/pois/p1", a_poi("door 1, again"))
+        again = await next_report(two, "pois", "/pois/p1")
+        assert again["value"] == a_poi("door 1, again")
+        while not two.inbox.empty():  # its prefix keeps the other POIs out
+            assert two.inbox.get_nowait()["key"] == "/pois/p1"
         # Disconnecting the last subscriber releases the topic on b.
         two.close()
         three.close()
@@ -164,21 +175,24 @@ async def test_late_subscriber_gets_current_state_and_prefix_filter(make_node: M
 
 async def test_live_reasons_invalid_value_and_transport_failure(make_node: MakeNode) -> None:
     node = await make_node(
-        "small", topics=frozenset(), jaus_id="4.1.0", replica_options={"max_value_bytes": 4096}
+        "small", topics=frozenset(), jaus_id="4.1.0", replica_options={"max_value_bytes": 1024}
     )
     permissions = Permissions({"4.1.5": Grant(), "4.1.6": Grant(publish=frozenset({"pois"}))})
     ts = TransportService(node, permissions=permissions)
     db = ts.connect("4.1.5")
     other = ts.connect("4.1.6")
-    too_big = db.publish("objects", "/objects/big", {"blob": b"x" * 10_000})
+    not_ontology = db.publish("objects", "/objects/bad", {"blob": b"x"})
+    assert not_ontology is not None and not_ontology["reason"] == Reason.INVALID_VALUE
+    assert "field 'title'" in not_ontology["detail"]
+    too_big = db.publish("objects", "/objects/big", an_object("big", notes="x" * 3_000))
     assert too_big is not None and too_big["reason"] == Reason.INVALID_VALUE, too_big
-    assert "4096" in too_big["detail"] or "limit" in too_big["detail"]
-    refused = other.publish("objects", "/objects/o", {"a": 1})
+    assert "1024" in too_big["detail"] or "limit" in too_big["detail"]
+    refused = other.publish("objects", "/objects/o", an_object("o"))
     assert refused is not None and refused["reason"] == Reason.NOT_PERMITTED
-    ok = other.publish("pois", "/pois/p", {"a": 1})
+    ok = other.publish("pois", "/pois/p", a_poi("p"))
     assert ok is not None and ok.code == Code.CONFIRM_PUBLISH
     await node.stop()
-    failed = db.publish("pois", "/pois/q", {"a": 2})
+    failed = db.publish("pois", "/pois/q", a_poi("q"))
     assert failed is not None and failed["reason"] == Reason.TRANSPORT_FAILURE, failed
     await ts.close()
 
@@ -286,7 +300,7 @@ async def test_transport_service_separates_the_channels(
         # Meanwhile WM traffic flows on its own channel through the PUBSUB transport.
         db_b = ts_b.connect("7.2.5")
         db_b.subscribe("pois", initial=False)
-        robot.publish("pois", "/pois/p1", {"label": "door"})
+        robot.publish("pois", "/pois/p1", a_poi("door"))
         got = await next_report(db_b, "pois", "/pois/p1")
         assert got["origin"] == a.node_id
 

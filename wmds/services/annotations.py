@@ -20,6 +20,7 @@ from typing import Any, Final
 from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
 from wmds.core.record import Entry
+from wmds.services import ontology
 from wmds.services.store import ChangeStream, TopicStore, WorldStore
 
 TOPIC: Final = "annotations"
@@ -196,7 +197,9 @@ class AnnotationService:
         an empty author is filled with this service's."""
         if not annotation.author:
             annotation = _with(annotation, author=self.author)
-        self._topic.put(annotation.key, annotation.to_value())
+        value = annotation.to_value()
+        ontology.check(self._topic.name, annotation.key, value)
+        self._topic.put(annotation.key, value)
         return annotation
 
     def remove(self, annotation_id: str) -> bool:

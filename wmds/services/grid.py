@@ -42,6 +42,7 @@ import numpy.typing as npt
 
 from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
+from wmds.services import ontology
 from wmds.services.store import ChangeStream, TopicStore, WorldStore
 from wmds.services.tilecodec import TileCodecError, decode_tile, default_codec, encode_tile
 
@@ -465,6 +466,8 @@ class GridPublisher:
     def _put(self, items: list[tuple[str, Value]]) -> None:
         if not items:
             return
+        for key, value in items:
+            ontology.check(self._topic.name, key, value)
         put_many = getattr(self._topic, "put_many", None)
         if put_many is not None:
             put_many(items)

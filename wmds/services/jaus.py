@@ -35,6 +35,7 @@ from wmds.core.events import KeyChanged
 from wmds.core.messages import Address
 from wmds.core.pacing import TokenBucket
 from wmds.core.record import Entry
+from wmds.services import ontology
 from wmds.services.jaus_core import (
     CONTROL_DATAGRAM_MAX,
     DEFAULT_CONTROL_GROUP,
@@ -471,7 +472,7 @@ class TransportService:
             return decision.reply
         try:
             reply = self._carry_out(decision, action)
-        except ValidationError as exc:  # LimitError too: the store refused the key or value
+        except (ValidationError, ontology.OntologyError) as exc:  # LimitError too
             return self.core.failed(decision, Reason.INVALID_VALUE, str(exc)).reply
         except (WmdsError, OSError) as exc:  # NodeError, NotSubscribedError, StorageError
             log.warning("the PUBSUB transport failed on %r: %s", decision.request, exc)
@@ -486,6 +487,8 @@ class TransportService:
             if action.value is None:
                 handle.delete(action.key)
             else:
+                if action.topic in ontology.TOPICS:  # a topic of the team: its schema holds
+                    ontology.check(action.topic, action.key, action.value)
                 handle.put(action.key, action.value)
             return decision.reply
         if isinstance(action, Subscribe):
