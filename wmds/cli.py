@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import dataclasses
 import json
 import logging
 import os
@@ -28,10 +27,15 @@ import httpx
 
 from wmds.core.errors import ValidationError, WmdsError
 from wmds.core.ids import check_key, check_prefix, check_topic, format_bytes
+from wmds.node_options import (
+    NODE_FILE,
+    NodeOptionError,
+    add_node_options,
+    node_config,
+    sealed,
+)
 
 ENV_NODE = "WMDS_NODE"
-ENV_DATA_DIR = "WMDS_DATA_DIR"
-NODE_FILE = "node.json"
 DEFAULT_REST = "127.0.0.1:47080"
 DEFAULT_URL = "http://127.0.0.1:47080"
 CLIENT_TIMEOUT = 10.0  # s for one request of a client command
@@ -91,66 +95,6 @@ def _fail(prog: str, message: str) -> None:
 # -- argument types ---------------------------------------------------------------------------
 
 
-def _port(text: str) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
-    if not 1 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"port {port} is not in 1..65535")
-    return port
-
-
-def _budget(text: str) -> int:
-    """Bytes per second: an integer, optionally with k (1000) or M (1000000)."""
-    scale = 1
-    body = text.strip()
-    if body[-1:] in ("k", "K"):
-        scale, body = 1000, body[:-1]
-    elif body[-1:] == "M":
-        scale, body = 1_000_000, body[:-1]
-    try:
-        value = round(float(body) * scale)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a byte rate (e.g. 250000, 250k or 1M)"
-        ) from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"the send budget must be positive, got {text!r}")
-    return value
-
-
-def _topics(text: str) -> frozenset[str] | None:
-    if text.strip() == "all":
-        return None
-    topics = [part.strip() for part in text.split(",") if part.strip()]
-    if not topics:
-        raise argparse.ArgumentTypeError("give topics as t1,t2 or 'all'")
-    for topic in topics:
-        try:
-            check_topic(topic)
-        except ValidationError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-    return frozenset(topics)
-
-
-def _rest(text: str) -> tuple[str, int]:
-    """HOST:PORT, [IPv6]:PORT, or PORT alone (on 127.0.0.1); port 0 picks a free one."""
-    host, sep, port_text = text.rpartition(":")
-    if not sep:
-        host, port_text = "127.0.0.1", text
-    host = host.strip("[]") or "127.0.0.1"
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:47080, or 127.0.0.1:0 for any port)"
-        ) from None
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"REST port {port} is not in 0..65535")
-    return host, port
-
-
 def _topic(text: str) -> str:
     try:
         return check_topic(text)
@@ -196,67 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--name", required=True, help="the node's name, e.g. operator-1 or mapper")
     run.add_argument("--role", default="", help="its role, e.g. operator, commander, robot")
-    run.add_argument(
-        "--data",
-        metavar="DIR",
-        help=f"its data directory (node id, SQLite store, nonce counter, {NODE_FILE});"
-        f" default ${ENV_DATA_DIR}/NAME, else ~/.local/share/wmds/NAME",
-    )
-    run.add_argument(
-        "--topics",
-        type=_topics,
-        default=None,
-        metavar="t1,t2|all",
-        help="topics to store and relay (default: all topics seen)",
-    )
-    run.add_argument(
-        "--iface",
-        default="127.0.0.1",
-        metavar="ADDR",
-        help="address of the interface all datagrams use (default 127.0.0.1: this machine)",
-    )
-    run.add_argument(
-        "--group",
-        default="239.255.70.70",
-        metavar="ADDR",
-        help="multicast group (default 239.255.70.70)",
-    )
-    run.add_argument("--port", type=_port, default=47070, help="multicast port (default 47070)")
-    run.add_argument(
-        "--rest",
-        type=_rest,
-        default=_rest(DEFAULT_REST),
-        metavar="HOST:PORT",
-        help=f"where to serve the REST API (default {DEFAULT_REST}; port 0: any free port)",
-    )
-    security = run.add_mutually_exclusive_group()
-    security.add_argument(
-        "--team-key",
-        metavar="FILE",
-        help="the team key file (default $WMDS_TEAM_KEY_FILE, else the default location,"
-        " ~/.config/wmds/team.key, created on first use)",
-    )
-    security.add_argument(
-        "--insecure",
-        action="store_true",
-        help="send datagrams unencrypted and unauthenticated (anyone on the network can read"
-        " and change the world model)",
-    )
-    run.add_argument(
-        "--budget",
-        type=_budget,
-        default=250_000,
-        metavar="BYTES_PER_S",
-        help="send budget for catch-up and large values, bytes/s (default 250k; k and M work)",
-    )
-    run.add_argument(
-        "--sync",
-        choices=("full", "normal"),
-        default="full",
-        help="full (default): every write is on disk (fsync) before it is sent, safe against"
-        " power loss; normal: no fsync per write, about 1 ms faster per put, safe against a"
-        " crash of the process but the last writes may be lost on power loss",
-    )
+    add_node_options(run, rest_default=DEFAULT_REST)
     run.add_argument("-v", "--verbose", action="store_true", help="log the node's activity")
     run.set_defaults(handler=cmd_run)
 
@@ -348,18 +232,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 # -- wmds run ---------------------------------------------------------------------------------
 
 
-def default_data_dir(name: str, env: dict[str, str] | None = None) -> Path:
-    from wmds.aio.config import slug
-
-    env = dict(os.environ) if env is None else env
-    base = env.get(ENV_DATA_DIR)
-    if base:
-        return Path(base).expanduser() / slug(name)
-    xdg = env.get("XDG_DATA_HOME")
-    root = Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".local" / "share"
-    return root / "wmds" / slug(name)
-
-
 def write_node_file(path: Path, info: dict[str, Any]) -> None:
     """Write `info` as JSON to `path` whole or not at all."""
     tmp = path.with_name(f".{path.name}.tmp")
@@ -368,23 +240,10 @@ def write_node_file(path: Path, info: dict[str, Any]) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from wmds.aio import NodeConfig
-    from wmds.aio.errors import NodeError
 
-    data_dir = Path(args.data).expanduser() if args.data else default_data_dir(args.name)
     try:
-        config = NodeConfig(
-            name=args.name,
-            role=args.role,
-            data_dir=data_dir,
-            topics=args.topics,
-            iface=args.iface,
-            group=args.group,
-            port=args.port,
-            budget=args.budget,
-            synchronous="FULL" if args.sync == "full" else "NORMAL",
-        )
-    except (NodeError, ValidationError) as exc:
+        config = node_config(args, args.name, args.role)
+    except NodeOptionError as exc:
         raise UsageError(str(exc)) from None
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
@@ -397,16 +256,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 async def _run(args: argparse.Namespace, config: Any) -> int:
     from wmds.aio import Node
     from wmds.api import RestServer, create_app
-    from wmds.security import make_sealer, resolve_team_key
 
-    resolved = resolve_team_key(args.team_key, args.insecure)
-    print(f"wmds run: {resolved.message}", file=sys.stderr, flush=True)  # loud when insecure
-    if resolved.warning:
-        print(f"wmds run: warning: {resolved.warning}", file=sys.stderr, flush=True)
-    # The node calls this at start, once its id is known, and closes the nonce file at stop.
-    config = dataclasses.replace(
-        config, sealer=lambda node_id, data_dir: make_sealer(resolved, node_id, data_dir)
-    )
+    config, message, warning = sealed(config, args)
+    print(f"wmds run: {message}", file=sys.stderr, flush=True)  # loud when insecure
+    if warning:
+        print(f"wmds run: warning: {warning}", file=sys.stderr, flush=True)
 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
