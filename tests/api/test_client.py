@@ -1,0 +1,386 @@
+"""`wmds.api.client.RestStore` against real `python -m wmds run` processes: round trips with
+bytes, siblings, the SSE watch (and its reconnection), one-line errors, and the world model
+services running attached to a node.
+
+The node processes are started like `tests.cli.test_cli` does (its `NodeProcess`), insecure,
+on a private multicast group and port, REST on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import signal
+import socket
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.cli.test_cli import NodeProcess, free_port, private_net
+from wmds.api.client import (
+    RestNotSubscribedError,
+    RestStore,
+    RestStoreError,
+    RestValidationError,
+    RestWatch,
+    parse_dot,
+)
+from wmds.core.dot import Dot
+from wmds.core.errors import ValidationError
+from wmds.core.events import KeyChanged
+from wmds.core.vclock import VersionVector
+from wmds.services.world import WorldModel
+
+WAIT = 10.0  # s for anything to happen across processes
+
+Spawn = Callable[..., NodeProcess]
+
+
+def _env(config_dir: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["WMDS_CONFIG_DIR"] = str(config_dir)
+    env.pop("WMDS_NODE", None)
+    env.pop("WMDS_TEAM_KEY_FILE", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _start(
+    started: list[NodeProcess], cwd: Path, name: str, data: str, net: list[str], rest: str
+) -> NodeProcess:
+    """A `wmds run` process, not yet waited for (`wait_serving()`)."""
+    args = ["--name", name, "--role", "operator", "--data", data, "--insecure", *net]
+    process = NodeProcess([*args, "--rest", rest], _env(cwd / "config"), cwd)
+    started.append(process)
+    return process
+
+
+def _kill_all(started: list[NodeProcess]) -> None:
+    for process in started:
+        if process.proc.poll() is None:
+            process.stop(signal.SIGKILL)
+
+
+@pytest.fixture(scope="module")
+def node_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """One node shared by the module's tests (each test uses keys of its own)."""
+    cwd = tmp_path_factory.mktemp("rest-client")
+    started: list[NodeProcess] = []
+    try:
+        yield _start(started, cwd, "alpha", "alpha", private_net(), "127.0.0.1:0").wait_serving()
+    finally:
+        _kill_all(started)
+
+
+@pytest.fixture
+def store(node_url: str) -> Iterator[RestStore]:
+    with RestStore(node_url, timeout=5.0, backoff=(0.05, 0.5)) as rest:
+        yield rest
+
+
+@pytest.fixture
+def spawn(tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
+    """``spawn(name, data, net, rest)``: a node process of this test, not yet waited for."""
+    started: list[NodeProcess] = []
+
+    def start(name: str, data: str, net: list[str], rest: str = "127.0.0.1:0") -> NodeProcess:
+        return _start(started, tmp_path, name, data, net, rest)
+
+    yield start
+    _kill_all(started)
+
+
+def until(check: Callable[[], bool], what: str, timeout: float = WAIT) -> None:
+    deadline = time.monotonic() + timeout
+    while not check():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {timeout} s")
+        time.sleep(0.05)
+
+
+async def next_change(watch: RestWatch, timeout: float = WAIT) -> KeyChanged:
+    return await asyncio.wait_for(anext(watch), timeout)
+
+
+# -- reads and writes -------------------------------------------------------------------------
+
+
+def test_identity_and_node_view(store: RestStore) -> None:
+    assert store.name == "alpha" and store.role == "operator"
+    assert store.node_id.startswith("alpha-")
+    status = store.status()
+    assert status["id"] == store.node_id and status["insecure"] is True
+    assert store.peers() == []
+    assert isinstance(store.topics(), list)
+
+
+def test_put_get_keys_delete_round_trip_with_bytes(store: RestStore) -> None:
+    team = store.topic("team")
+    value = {"x": 1.5, "tags": ["a", {"raw": b"\x00\x01\xff"}], "image": b"\x89PNG"}
+    record = team.put("/rt/a", value)
+    assert record.topic == "team" and record.key == "/rt/a"
+    assert record.value == value
+    assert isinstance(record.dot, Dot) and record.dot.node == store.node_id
+    assert record.context == VersionVector()  # contexts are not exposed by the API
+
+    entry = team.get("/rt/a")
+    assert entry is not None and entry.value == value and entry.winner.dot == record.dot
+    assert entry.versions == (record,) and not entry.conflict
+    assert isinstance(entry.value["image"], bytes)
+
+    team.put("/rt/b/c", {"n": 2})
+    assert team.keys("/rt") == ["/rt/a", "/rt/b/c"]
+    assert team.keys("/rt/b") == ["/rt/b/c"]
+    everything = team.keys()
+    assert "/rt/a" in everything
+
+    second = team.put("/rt/a", {"x": 2})
+    assert second.dot.counter > record.dot.counter
+
+    tombstone = team.delete("/rt/a")
+    assert tombstone is not None and tombstone.value is None and tombstone.tombstone
+    assert team.get("/rt/a") is None  # deleted keys read as absent over the API
+    assert team.delete("/rt/a") is None
+    assert team.get("/rt/never") is None
+    assert team.keys("/rt") == ["/rt/b/c"]
+
+
+def test_subscribe_and_unsubscribe(store: RestStore) -> None:
+    store.subscribe("extra")
+    assert "extra" in store.topics()
+    store.topic("extra").put("/k", {"v": 1})
+    store.unsubscribe("extra")
+    assert "extra" not in store.topics()
+
+
+def test_siblings_of_concurrent_writes_are_visible(spawn: Spawn) -> None:
+    # Two nodes on two networks write the same key; then bravo moves to alpha's network.
+    net, other = private_net(), private_net()
+    alpha = spawn("alpha", "a", net)
+    bravo = spawn("bravo", "b", other)
+    alpha_url, bravo_url = alpha.wait_serving(), bravo.wait_serving()
+    with RestStore(alpha_url) as a, RestStore(bravo_url) as b:
+        a.topic("team").put("/door", {"open": True, "by": b"a"})
+        b.topic("team").put("/door", {"open": False, "by": b"b"})
+        b_id = b.node_id
+    assert bravo.stop() == 0
+    bravo_url = spawn("bravo", "b", net).wait_serving()
+    with RestStore(alpha_url) as a, RestStore(bravo_url) as b:
+
+        def both_held() -> bool:
+            entry = a.topic("team").get("/door")
+            return entry is not None and len(entry.versions) == 2
+
+        until(both_held, "alpha holds both versions")
+        entry = a.topic("team").get("/door")
+        assert entry is not None and entry.conflict
+        assert {v.dot for v in entry.versions} == {Dot(a.node_id, 1), Dot(b_id, 1)}
+        assert {v.value["by"] for v in entry.versions if v.value} == {b"a", b"b"}
+        assert entry.value == entry.versions[0].value  # the winner first
+
+        resolved = a.topic("team").put("/door", {"open": True, "by": b"ab"})
+        after = a.topic("team").get("/door")
+        assert after is not None and after.versions == (resolved,)
+
+
+# -- watch ------------------------------------------------------------------------------------
+
+
+async def test_watch_sees_a_write_of_another_client(node_url: str) -> None:
+    with RestStore(node_url) as watcher, RestStore(node_url) as writer:
+        watch = watcher.topic("team").watch("/w")
+        assert await watch.wait_connected(WAIT)
+        writer.topic("team").put("/other", {"skip": True})  # outside the prefix
+        writer.topic("team").put("/w/a", {"v": 1, "b": b"\x01"})
+        change = await next_change(watch)
+        assert change.topic == "team" and change.key == "/w/a" and change.local
+        assert change.entry is not None and change.entry.value == {"v": 1, "b": b"\x01"}
+        assert change.entry.winner.dot.node == writer.node_id
+
+        writer.topic("team").delete("/w/a")
+        change = await next_change(watch)
+        assert change.key == "/w/a" and change.entry is not None and change.entry.deleted
+
+        watch.close()
+        with pytest.raises(StopAsyncIteration):
+            await next_change(watch)
+
+
+def test_a_watch_made_outside_an_event_loop_starts_in_the_loop_that_reads_it(
+    store: RestStore,
+) -> None:
+    watch = store.topic("team").watch("/sync")  # no running loop: connects at first use
+
+    async def read() -> KeyChanged:
+        assert await watch.wait_connected(WAIT)
+        await asyncio.to_thread(store.topic("team").put, "/sync/a", {"v": 1})
+        return await next_change(watch)
+
+    try:
+        assert asyncio.run(read()).key == "/sync/a"
+    finally:
+        watch.close()
+
+
+async def test_closing_the_store_ends_its_watches(node_url: str) -> None:
+    store = RestStore(node_url)
+    async with store.topic("team").watch("/x") as watch:
+        assert await watch.wait_connected(WAIT)
+        waiting = asyncio.ensure_future(anext(watch))
+        await asyncio.sleep(0.05)
+        store.close()
+        with pytest.raises(StopAsyncIteration):
+            await asyncio.wait_for(waiting, WAIT)
+    assert watch.closed
+
+
+async def test_watch_reconnects_when_the_node_restarts(
+    spawn: Spawn, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="wmds.api.client")
+    net, rest = private_net(), f"127.0.0.1:{free_port()}"
+    first = spawn("alpha", "a", net, rest)
+    url = first.wait_serving()
+    with RestStore(url, backoff=(0.05, 0.3)) as store:
+        store.topic("team").put("/r/kept", {"v": 1})
+        store.topic("team").put("/r/gone", {"v": 1})
+        watch = store.topic("team").watch("/r")
+        assert await watch.wait_connected(WAIT)
+        store.topic("team").put("/r/gone", {"v": 2})  # seen live by the watch
+        assert (await next_change(watch)).key == "/r/gone"
+        await asyncio.to_thread(first.stop)
+        assert not watch.connected or await _dropped(watch)
+        with RestStore(url) as offline, pytest.raises(RestStoreError, match="cannot reach"):
+            offline.topic("team").get("/r/kept")
+
+        # While the watch cannot reach it, the node changes: /r/kept is rewritten and
+        # /r/gone deleted (through a run of the node on another REST port).
+        aside = spawn("alpha", "a", net)
+        with RestStore(await asyncio.to_thread(aside.wait_serving)) as other:
+            other.topic("team").put("/r/kept", {"v": 2})
+            other.topic("team").delete("/r/gone")
+        await asyncio.to_thread(aside.stop)
+        assert not watch.connected
+
+        back = spawn("alpha", "a", net, rest)
+        assert await asyncio.to_thread(back.wait_serving) == url
+        assert await watch.wait_connected(WAIT)
+
+        # Caught up: the current keys again, and the key deleted while away as gone.
+        seen: dict[str, KeyChanged] = {}
+
+        def caught_up() -> bool:
+            kept, gone = seen.get("/r/kept"), seen.get("/r/gone")
+            return (
+                kept is not None
+                and kept.entry is not None
+                and kept.entry.value == {"v": 2}
+                and gone is not None
+                and (gone.entry is None or gone.entry.deleted)
+            )
+
+        while not caught_up():
+            change = await next_change(watch)
+            seen[change.key] = change
+        assert not seen["/r/kept"].local
+
+        store.topic("team").put("/r/new", {"v": 3})
+        assert (await next_change(watch)).key == "/r/new"
+        assert watch.reconnects >= 1 and watch.last_error
+        watch.close()
+    messages = [record.getMessage() for record in caplog.records]
+    assert any("dropped" in message for message in messages), messages
+    assert any("reconnected" in message for message in messages), messages
+
+
+async def _dropped(watch: RestWatch) -> bool:
+    deadline = time.monotonic() + WAIT
+    while watch.connected:
+        if time.monotonic() > deadline:
+            return False
+        await asyncio.sleep(0.02)
+    return True
+
+
+# -- errors -----------------------------------------------------------------------------------
+
+
+def test_a_bad_url_is_a_clear_error() -> None:
+    with pytest.raises(RestStoreError, match="not a node URL"):
+        RestStore("localhost:47080")
+    with RestStore(f"http://127.0.0.1:{free_port()}") as store:
+        with pytest.raises(RestStoreError, match=r"cannot reach node at http://127\.0\.0\.1"):
+            _ = store.node_id
+        with pytest.raises(RestStoreError, match="cannot reach node"):
+            store.topic("team").put("/k", {"v": 1})
+
+
+def test_a_silent_node_is_a_timeout() -> None:
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(8)  # accepts connections (in the kernel) and never answers
+        port = listener.getsockname()[1]
+        with (
+            RestStore(f"http://127.0.0.1:{port}", timeout=0.3) as store,
+            pytest.raises(RestStoreError, match="did not answer in time"),
+        ):
+            store.status()
+
+
+def test_refusals_carry_the_api_text(store: RestStore) -> None:
+    with pytest.raises(RestStoreError, match=r"Not Found: GET /api/v1/nowhere") as not_found:
+        store.request("GET", "/api/v1/nowhere")
+    assert not_found.value.status == 404 and "\n" not in str(not_found.value)
+
+    with pytest.raises(RestNotSubscribedError, match="not subscribed") as absent:
+        store.unsubscribe("never-held")
+    assert absent.value.status == 404
+
+    with pytest.raises(RestValidationError, match="not valid base64") as invalid:
+        store.topic("team").put("/bad", {"img": {"$bytes": "!!!"}})
+    assert invalid.value.status == 422 and isinstance(invalid.value, ValidationError)
+    assert "\n" not in str(invalid.value)
+
+    with pytest.raises(RestValidationError) as too_deep:
+        store.topic("team").put("/deep", _nested(40))
+    assert too_deep.value.status == 422
+
+
+def test_bad_names_are_refused_before_sending(store: RestStore) -> None:
+    with pytest.raises(RestValidationError) as bad_topic:
+        store.topic("Not A Topic")
+    assert bad_topic.value.status is None
+    with pytest.raises(RestValidationError):
+        store.topic("team").put("no-leading-slash", {"v": 1})
+    with pytest.raises(RestValidationError):
+        store.topic("team").watch("bad prefix")
+
+
+def _nested(depth: int) -> dict[str, object]:
+    value: dict[str, object] = {"leaf": 1}
+    for _ in range(depth):
+        value = {"d": value}
+    return value
+
+
+def test_parse_dot() -> None:
+    assert parse_dot("alpha-1a2b:17") == Dot("alpha-1a2b", 17)
+    with pytest.raises(ValueError):
+        parse_dot("nocounter")
+
+
+# -- the services, attached -------------------------------------------------------------------
+
+
+def test_world_model_runs_on_a_rest_store(store: RestStore) -> None:
+    world = WorldModel(store)
+    poi_id, poi = world.add_poi(3.0, 4.5, "door")
+    assert world.poi(poi_id) == poi and poi.designated_by == store.node_id
+    assert poi_id in world.pois()
+    world.remove_poi(poi_id)
+    assert poi_id not in world.pois() and poi_id in world.pois(include_removed=True)
+    world.start_alert("smoke")
+    assert store.node_id in world.alerts()

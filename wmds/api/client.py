@@ -1,0 +1,622 @@
+"""`RestStore`: the `WorldStore` protocol over a running node's REST API (httpx).
+
+A process that attaches to a node instead of embedding one (``wm-console --attach URL``)
+hands a `RestStore` to the world model services (`wmds.services.world.WorldModel` and the
+services built on it); they run unchanged, since they are written against
+`wmds.services.store` only::
+
+    store = RestStore("http://127.0.0.1:47080")
+    world = WorldModel(store)
+    world.add_poi(3.0, 4.5, "door")
+    async with store.topic("pois").watch("/pois") as changes:
+        async for change in changes: ...
+
+What differs from an embedded node (`wmds.aio.Node`):
+
+* **Reads and writes are blocking HTTP requests** (`httpx.Client`). Never use a `RestStore`
+  from the event loop that serves the same node's API: the request would wait for a loop it
+  blocks. Attaching to another process (the console's case) is fine; a slow node stalls the
+  caller for at most `timeout` seconds.
+* **Records carry no causal context.** The API exposes each version's value and dot, not its
+  version vector, so the `Record` and `Entry` objects built here have an empty
+  `VersionVector` as context (`Record.rank` and `Entry.context` are not meaningful). The node
+  itself keeps the contexts: a write through the API supersedes every version it holds.
+* **Deleted keys read as absent**: the API answers 404 for a key whose versions are all
+  tombstones, so `get` returns None for it, and `delete` of such a key returns None (a node's
+  own `TopicHandle.delete` would write one more tombstone). Tombstone *siblings* of a live key
+  are kept, as records whose value is None.
+* **Watches** (`RestWatch`) read the server-sent event stream of ``.../watch`` with an
+  `httpx.AsyncClient` in a task of the caller's event loop. A dropped connection is retried
+  with exponential backoff (logged on the ``wmds.api.client`` logger); after a reconnection
+  the keys under the prefix are read again and reported as changes, and keys this watch saw
+  live that are gone are reported with ``entry=None``, so a consumer catches up on what it
+  missed. Iteration never raises: it ends (``StopAsyncIteration``) only when closed.
+
+Every failure of a call is a `RestStoreError` whose message is one line (node unreachable at
+URL, timed out, or the API's own ``{"error": ...}`` text). Bytes inside values travel as
+``{"$bytes": "<base64>"}`` in both directions (`wmds.api.values`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import threading
+from collections.abc import AsyncIterator, Iterator
+from typing import Any
+from urllib.parse import quote
+
+import httpx
+
+from wmds.aio.watch import WATCH_MAXSIZE
+from wmds.api.app import API_PREFIX, KEEPALIVE_S
+from wmds.api.values import from_json, to_json
+from wmds.core.dot import Dot
+from wmds.core.errors import NotSubscribedError, ValidationError, WmdsError
+from wmds.core.events import KeyChanged
+from wmds.core.ids import Value, check_key, check_prefix, check_topic
+from wmds.core.record import Entry, Record
+from wmds.core.vclock import VersionVector
+
+log = logging.getLogger("wmds.api.client")
+
+DEFAULT_TIMEOUT = 10.0  # s for one request
+BACKOFF_MIN_S = 0.25  # first wait before reconnecting a watch
+BACKOFF_MAX_S = 5.0  # longest wait between two reconnection attempts
+WATCH_READ_TIMEOUT_S = 3 * KEEPALIVE_S  # silence after which a watch stream counts as dropped
+
+_NO_CONTEXT = VersionVector()
+
+
+class RestStoreError(WmdsError):
+    """A call to the node's REST API failed; the message is one line saying why.
+
+    `status` is the HTTP status of a refusal (None when no answer came); `url` the node's.
+    """
+
+    def __init__(self, message: str, *, url: str = "", status: int | None = None) -> None:
+        super().__init__(message)
+        self.url = url
+        self.status = status
+
+
+class RestValidationError(RestStoreError, ValidationError):
+    """The node refused a topic, key, prefix or value (422), or found it too large (413)."""
+
+
+class RestNotSubscribedError(RestStoreError, NotSubscribedError):
+    """The node does not hold the topic (404 on a read, 409 on a write)."""
+
+
+# -- wire format -----------------------------------------------------------------------------
+
+
+def item_path(topic: str, key: str) -> str:
+    """The URL path of an item; '.' and '..' segments are encoded, or clients drop them."""
+    segments = []
+    for segment in key.lstrip("/").split("/"):
+        if segment in (".", ".."):
+            segments.append(segment.replace(".", "%2E"))
+        else:
+            segments.append(quote(segment, safe="._-~:@+="))
+    return f"{API_PREFIX}/topics/{quote(topic, safe='')}/items/" + "/".join(segments)
+
+
+def parse_dot(text: str) -> Dot:
+    """A dot from its ``"node-id:counter"`` form (`ValueError` if malformed)."""
+    node, sep, counter = str(text).rpartition(":")
+    if not sep or not node:
+        raise ValueError(f"not a dot (node-id:counter): {text!r}")
+    return Dot(node, int(counter))
+
+
+def record_from_json(topic: str, key: str, version: dict[str, Any]) -> Record:
+    """A version (``{"value", "dot", ...}``) as a `Record` with an empty context."""
+    value = version.get("value")
+    if version.get("tombstone"):
+        value = None
+    return Record(
+        topic,
+        key,
+        None if value is None else from_json(value),
+        parse_dot(version["dot"]),
+        _NO_CONTEXT,
+    )
+
+
+def entry_from_json(item: dict[str, Any]) -> Entry | None:
+    """An item or watch event as an `Entry` (every sibling, winner first); None if empty."""
+    topic, key = item["topic"], item["key"]
+    siblings = item.get("siblings") or []
+    if not siblings and item.get("dot"):
+        siblings = [{"value": item.get("value"), "dot": item["dot"]}]
+    versions = tuple(record_from_json(topic, key, version) for version in siblings)
+    return Entry(topic, key, versions) if versions else None
+
+
+def change_from_json(event: dict[str, Any]) -> KeyChanged:
+    """A watch stream event as the `KeyChanged` a node's own watch would yield."""
+    return KeyChanged(
+        event["topic"], event["key"], entry_from_json(event), bool(event.get("local"))
+    )
+
+
+async def _sse_events(lines: AsyncIterator[str]) -> AsyncIterator[dict[str, Any]]:
+    """The ``data:`` events of a server-sent event stream, decoded from JSON."""
+    data: list[str] = []
+    async for line in lines:
+        if line.startswith(":"):
+            continue
+        if line == "":
+            if data:
+                yield json.loads("\n".join(data))
+                data = []
+            continue
+        field, _, rest = line.partition(":")
+        if field == "data":
+            data.append(rest[1:] if rest.startswith(" ") else rest)
+
+
+def _error_text(response: httpx.Response, url: str) -> str:
+    try:
+        data = response.json()
+    except ValueError:
+        data = None
+    message = data.get("error") if isinstance(data, dict) else None
+    if isinstance(message, str) and message:
+        return message
+    return f"node at {url} answered {response.status_code} {response.reason_phrase}".rstrip()
+
+
+def _refusal(response: httpx.Response, url: str) -> RestStoreError:
+    status = response.status_code
+    message = _error_text(response, url)
+    if status in (413, 422):
+        return RestValidationError(message, url=url, status=status)
+    if status == 409 or (status == 404 and "is not subscribed" in message):
+        return RestNotSubscribedError(message, url=url, status=status)
+    return RestStoreError(message, url=url, status=status)
+
+
+def _transport_error(exc: Exception, url: str) -> RestStoreError:
+    if isinstance(exc, httpx.TimeoutException):
+        return RestStoreError(
+            f"node at {url} did not answer in time ({exc.__class__.__name__})", url=url
+        )
+    if isinstance(exc, httpx.ConnectError):
+        return RestStoreError(f"cannot reach node at {url}: is it running? ({exc})", url=url)
+    return RestStoreError(f"talking to node at {url} failed: {exc or type(exc).__name__}", url=url)
+
+
+def _check(check: Any, text: str, url: str) -> str:
+    try:
+        return str(check(text))
+    except ValidationError as exc:
+        raise RestValidationError(str(exc), url=url) from None
+
+
+# -- the store -------------------------------------------------------------------------------
+
+
+class RestStore:
+    """A node's local store through its REST API at `url` (``http://HOST:PORT``).
+
+    Nothing is sent until first use: `node_id`, `name` and `role` come from
+    ``GET /api/v1/node`` once, then are cached (`status()` reads the node afresh). Use
+    ``with RestStore(url) as store:`` or call `close()`, which also closes open watches.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        timeout: float = DEFAULT_TIMEOUT,
+        backoff: tuple[float, float] = (BACKOFF_MIN_S, BACKOFF_MAX_S),
+        read_timeout: float = WATCH_READ_TIMEOUT_S,
+    ) -> None:
+        url = url.strip().rstrip("/")
+        if not url.startswith(("http://", "https://")):
+            raise RestStoreError(f"not a node URL (http://HOST:PORT): {url!r}", url=url)
+        self.url = url
+        self.timeout = timeout
+        self.backoff = backoff
+        self.read_timeout = read_timeout
+        try:
+            self._http = httpx.Client(base_url=url, timeout=timeout)
+        except (httpx.InvalidURL, ValueError) as exc:
+            raise RestStoreError(f"not a node URL: {url!r} ({exc})", url=url) from None
+        self._info: dict[str, Any] | None = None
+        self._watches: set[RestWatch] = set()
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def __repr__(self) -> str:
+        return f"RestStore({self.url!r})"
+
+    def __enter__(self) -> RestStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the HTTP connections and every watch still open."""
+        self._closed = True
+        with self._lock:
+            watches = list(self._watches)
+        for watch in watches:
+            watch.close()
+        self._http.close()
+
+    # -- requests ----------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _transport(self) -> Iterator[None]:
+        try:
+            yield
+        except httpx.HTTPError as exc:
+            raise _transport_error(exc, self.url) from None
+        except httpx.InvalidURL as exc:
+            raise RestStoreError(
+                f"not a valid request to {self.url}: {exc}", url=self.url
+            ) from None
+
+    def request(
+        self, method: str, path: str, *, body: Any = None, params: dict[str, str] | None = None
+    ) -> Any:
+        """One request; the answer's JSON, or `RestStoreError` (4xx with the API's text)."""
+        if self._closed:
+            raise RestStoreError(f"the client of node at {self.url} is closed", url=self.url)
+        with self._transport():
+            response = self._http.request(method, path, json=body, params=params)
+        if response.status_code >= 400:
+            raise _refusal(response, self.url)
+        try:
+            return response.json()
+        except ValueError:
+            raise RestStoreError(
+                f"node at {self.url} answered something that is not JSON", url=self.url
+            ) from None
+
+    # -- identity and state -------------------------------------------------------------
+
+    def _node_info(self) -> dict[str, Any]:
+        if self._info is None:
+            self._info = self.status()
+        return self._info
+
+    @property
+    def node_id(self) -> str:
+        return str(self._node_info()["id"])
+
+    @property
+    def name(self) -> str:
+        return str(self._node_info()["name"])
+
+    @property
+    def role(self) -> str:
+        return str(self._node_info()["role"])
+
+    def status(self) -> dict[str, Any]:
+        """The node's JSON now (``GET /api/v1/node``): identity, security, topics, peers
+        with their sync state, counters; see `wmds.api.models.NodeInfo`."""
+        info = self.request("GET", f"{API_PREFIX}/node")
+        if not isinstance(info, dict) or "id" not in info:
+            raise RestStoreError(f"node at {self.url} answered no node description", url=self.url)
+        self._info = info
+        return info
+
+    def peers(self) -> list[dict[str, Any]]:
+        """The node's peers now: id, name, role, address, last_heard_s, sync per topic."""
+        return list(self.status().get("peers") or [])
+
+    def topics(self) -> list[str]:
+        """The topics the node holds."""
+        return list(self.request("GET", f"{API_PREFIX}/topics")["topics"])
+
+    # -- topics --------------------------------------------------------------------------
+
+    def topic(self, name: str) -> RestTopic:
+        return RestTopic(self, _check(check_topic, name, self.url))
+
+    def subscribe(self, topic: str) -> None:
+        topic = _check(check_topic, topic, self.url)
+        self.request("POST", f"{API_PREFIX}/subscriptions", body={"topic": topic})
+
+    def unsubscribe(self, topic: str) -> None:
+        topic = _check(check_topic, topic, self.url)
+        self.request("DELETE", f"{API_PREFIX}/subscriptions/{quote(topic, safe='')}")
+
+    def _opened(self, watch: RestWatch) -> None:
+        with self._lock:
+            self._watches.add(watch)
+
+    def _closed_watch(self, watch: RestWatch) -> None:
+        with self._lock:
+            self._watches.discard(watch)
+
+
+class RestTopic:
+    """One topic of the node, through the REST API (the `TopicStore` protocol)."""
+
+    def __init__(self, store: RestStore, name: str) -> None:
+        self.store = store
+        self.name = name
+
+    def __repr__(self) -> str:
+        return f"RestTopic({self.store.url!r}, {self.name!r})"
+
+    def _path(self, key: str) -> str:
+        return item_path(self.name, _check(check_key, key, self.store.url))
+
+    def put(self, key: str, value: Value) -> Record:
+        """Write `value` at `key`; the written version as the node answers it."""
+        item = self.store.request("PUT", self._path(key), body=to_json(value))
+        return record_from_json(self.name, item["key"], item)
+
+    def delete(self, key: str) -> Record | None:
+        """Write a tombstone for `key`; None when the node holds no live version of it."""
+        try:
+            item = self.store.request("DELETE", self._path(key))
+        except RestStoreError as exc:
+            if exc.status == 404 and not isinstance(exc, RestNotSubscribedError):
+                return None
+            raise
+        entry = entry_from_json(item)
+        if entry is None:
+            return None
+        tombstones = [version for version in entry.versions if version.value is None]
+        return tombstones[0] if tombstones else entry.winner
+
+    def get(self, key: str) -> Entry | None:
+        """Every version held of `key` (winner first); None if absent or deleted."""
+        try:
+            item = self.store.request("GET", self._path(key))
+        except RestStoreError as exc:
+            if exc.status == 404 and not isinstance(exc, RestNotSubscribedError):
+                return None
+            raise
+        return entry_from_json(item)
+
+    def keys(self, prefix: str = "/") -> list[str]:
+        prefix = _check(check_prefix, prefix, self.store.url)
+        path = f"{API_PREFIX}/topics/{quote(self.name, safe='')}/keys"
+        return list(self.store.request("GET", path, params={"prefix": prefix})["keys"])
+
+    def watch(self, prefix: str = "/", *, replay: bool = True) -> RestWatch:
+        """Changes of keys under `prefix` from now on (see `RestWatch`).
+
+        Made inside a running event loop, the stream connects at once; otherwise at the
+        first ``anext``. `replay` reports the current keys again after a reconnection.
+        """
+        prefix = _check(check_prefix, prefix, self.store.url)
+        return RestWatch(self.store, self.name, prefix, replay=replay)
+
+
+class RestWatch:
+    """``async for change in watch`` yields `KeyChanged` events until `close()`.
+
+    The server-sent event stream is read by a task of the event loop the watch runs in; it
+    reconnects with exponential backoff when the connection drops or the node refuses or
+    goes away, and logs it. Changes not yet read are coalesced per key (the newest kept), as
+    by a node's own `wmds.aio.Watch`. Iteration ends only when the watch is closed (or its
+    store is); it never raises anything else into the consumer.
+    """
+
+    def __init__(
+        self,
+        store: RestStore,
+        topic: str,
+        prefix: str,
+        *,
+        replay: bool = True,
+        maxsize: int = WATCH_MAXSIZE,
+    ) -> None:
+        self.store = store
+        self.topic = topic
+        self.prefix = prefix
+        self.replay = replay
+        self.maxsize = maxsize
+        self.reconnects = 0  # times the stream was connected again after a drop
+        self.dropped = 0  # changes lost because `maxsize` keys were waiting
+        self.last_error = ""  # why the stream last dropped ("" while it never did)
+        self._pending: dict[str, KeyChanged] = {}
+        self._live: set[str] = set()  # keys last reported with a live value
+        self._closed = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._ready: asyncio.Event | None = None
+        self._connected: asyncio.Event | None = None
+        store._opened(self)
+        with contextlib.suppress(RuntimeError):
+            self._start(asyncio.get_running_loop())
+
+    def __repr__(self) -> str:
+        return f"RestWatch({self.store.url!r}, {self.topic!r}, {self.prefix!r})"
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def connected(self) -> bool:
+        """True while the event stream is open."""
+        return self._connected is not None and self._connected.is_set()
+
+    async def wait_connected(self, timeout: float | None = None) -> bool:
+        """Wait until the stream is open (changes from then on are seen); False on timeout."""
+        if self._task is None and not self._closed:
+            self._start(asyncio.get_running_loop())
+        if self._closed or self._connected is None:
+            return False
+        try:
+            await asyncio.wait_for(self._connected.wait(), timeout)
+        except TimeoutError:
+            return False
+        return not self._closed
+
+    def _start(self, loop: asyncio.AbstractEventLoop) -> None:
+        if self._closed or self._task is not None:
+            return
+        self._loop = loop
+        self._ready = asyncio.Event()
+        self._connected = asyncio.Event()
+        self._task = loop.create_task(self._run(), name=f"wmds-rest-watch {self.topic}")
+
+    # -- the consumer's side ------------------------------------------------------------
+
+    def __aiter__(self) -> RestWatch:
+        return self
+
+    async def __anext__(self) -> KeyChanged:
+        if self._task is None and not self._closed:
+            self._start(asyncio.get_running_loop())
+        while True:
+            if self._closed:
+                raise StopAsyncIteration
+            if self._pending:
+                key = next(iter(self._pending))
+                return self._pending.pop(key)
+            assert self._ready is not None
+            self._ready.clear()
+            await self._ready.wait()
+
+    def close(self) -> None:
+        """Stop watching now (callable from any thread); changes still waiting are dropped."""
+        if self._closed:
+            return
+        self._closed = True
+        self._pending.clear()
+        self.store._closed_watch(self)
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is loop:
+            self._stop()
+        else:
+            with contextlib.suppress(RuntimeError):  # the loop just closed
+                loop.call_soon_threadsafe(self._stop)
+
+    def _stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+        if self._ready is not None:
+            self._ready.set()
+        if self._connected is not None:
+            self._connected.set()  # wakes `wait_connected`, which then answers False
+
+    async def aclose(self) -> None:
+        self.close()
+
+    async def __aenter__(self) -> RestWatch:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the stream's side --------------------------------------------------------------
+
+    def _push(self, change: KeyChanged) -> None:
+        if self._closed:
+            return
+        entry = change.entry
+        if entry is not None and not entry.deleted:
+            self._live.add(change.key)
+        else:
+            self._live.discard(change.key)
+        pending = self._pending
+        if change.key in pending:
+            del pending[change.key]
+        elif len(pending) >= self.maxsize:
+            del pending[next(iter(pending))]
+            self.dropped += 1
+        pending[change.key] = change
+        assert self._ready is not None
+        self._ready.set()
+
+    async def _run(self) -> None:
+        store = self.store
+        path = f"{API_PREFIX}/topics/{quote(self.topic, safe='')}/watch"
+        low, high = store.backoff
+        delay = low
+        failures = 0
+        timeout = httpx.Timeout(store.timeout, read=store.read_timeout)
+        assert self._connected is not None
+        try:
+            async with httpx.AsyncClient(base_url=store.url, timeout=timeout) as http:
+                while not self._closed:
+                    try:
+                        async with http.stream(
+                            "GET", path, params={"prefix": self.prefix}
+                        ) as response:
+                            if response.status_code >= 400:
+                                await response.aread()
+                                raise _refusal(response, store.url)
+                            if failures:
+                                self.reconnects += 1
+                                log.warning(
+                                    "watch %s %s at %s: reconnected after %d attempt(s)",
+                                    self.topic, self.prefix, store.url, failures,
+                                )  # fmt: skip
+                            self._connected.set()
+                            if failures and self.replay:
+                                await self._catch_up(http)
+                            failures, delay = 0, low
+                            async for event in _sse_events(response.aiter_lines()):
+                                self._push(change_from_json(event))
+                        problem = "the node ended the stream"
+                    except asyncio.CancelledError:
+                        raise
+                    except RestStoreError as exc:
+                        problem = str(exc)
+                    except httpx.HTTPError as exc:
+                        problem = str(_transport_error(exc, store.url))
+                    except (ValueError, KeyError, TypeError) as exc:
+                        problem = f"the node sent an event that cannot be read ({exc!r})"
+                    self._connected.clear()
+                    if self._closed:
+                        break
+                    self.last_error = problem
+                    failures += 1
+                    level = logging.WARNING if failures == 1 else logging.INFO
+                    log.log(
+                        level,
+                        "watch %s %s at %s dropped: %s; reconnecting in %.2f s (attempt %d)",
+                        self.topic, self.prefix, store.url, problem, delay, failures,
+                    )  # fmt: skip
+                    await asyncio.sleep(delay)
+                    delay = min(high, delay * 2)
+        except asyncio.CancelledError:
+            pass
+        except Exception:  # a bug here must not hang the consumer: end the watch, loudly
+            log.exception("watch %s %s at %s failed", self.topic, self.prefix, store.url)
+            self.close()
+            self._stop()
+
+    async def _catch_up(self, http: httpx.AsyncClient) -> None:
+        """After a reconnection: report every key under the prefix as it is now, and the
+        keys seen live before that are gone (``entry=None``)."""
+        url = self.store.url
+        keys_path = f"{API_PREFIX}/topics/{quote(self.topic, safe='')}/keys"
+        response = await http.get(keys_path, params={"prefix": self.prefix})
+        if response.status_code >= 400:
+            raise _refusal(response, url)
+        keys = list(response.json()["keys"])
+        for key in keys:
+            if key in self._pending:
+                continue  # a newer change came on the stream already
+            got = await http.get(item_path(self.topic, key))
+            if got.status_code == 404:
+                continue
+            if got.status_code >= 400:
+                raise _refusal(got, url)
+            self._push(KeyChanged(self.topic, key, entry_from_json(got.json()), False))
+        for key in sorted(self._live - set(keys)):
+            if key not in self._pending:
+                self._push(KeyChanged(self.topic, key, None, False))
