@@ -1,0 +1,76 @@
+"""Snapshot tests (pytest-textual-snapshot) of each role's main screen, the snapshot viewer,
+the object editor and the conflict view, at 80x24 and 120x40. The data is deterministic: fake
+stores with fixed node ids and a pinned clock (tests/console/fakes.py). Regenerate with
+``pytest tests/console/test_snapshots.py --snapshot-update`` after a deliberate change."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+from textual.pilot import Pilot
+
+from tests.console.fakes import FakeStore, fixed_clock, sync, team_content
+from wm_console.app import ConsoleApp
+from wm_console.services import ConsoleSession
+
+SIZES = [(80, 24), (120, 40)]
+
+
+def app_for(role: str, *, with_object: bool = False, conflict: bool = False) -> ConsoleApp:
+    store = FakeStore(f"{role}-0001", role, role)
+    ids = team_content(store)
+    robot = "surveyor" if role == "operator" else None
+    session = ConsoleSession(store, None, role=role, robot=robot)  # type: ignore[arg-type]
+    if with_object or conflict:
+        commander = FakeStore("cmdr-0001", "commander", "commander")
+        team_content(commander)
+        cs = ConsoleSession(commander, None, role="commander")
+        with fixed_clock():
+            cs.world.assume_command("commander")
+            obj = cs.store_object_from_snapshot(
+                ids["shot"], "barrel", notes="blue drum, leaking", hazard=True
+            )
+            sync(commander, store)
+            if conflict:
+                session.update_object(obj.object_id, notes="solvent, not water")
+                cs.update_object(obj.object_id, title="blue barrel")
+                sync(commander, store)
+    return ConsoleApp(session)
+
+
+async def settle(pilot: Pilot[Any]) -> None:
+    await pilot.pause()
+    await pilot.pause(0.3)
+
+
+def keys(*pressed: str) -> Any:
+    async def run_before(pilot: Pilot[Any]) -> None:
+        await settle(pilot)
+        await pilot.press(*pressed)
+        await settle(pilot)
+
+    return run_before
+
+
+@pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+@pytest.mark.parametrize("role", ["commander", "operator", "analyst"])
+def test_role_main_screen(snap_compare: Any, role: str, size: tuple[int, int]) -> None:
+    assert snap_compare(app_for(role, with_object=True), terminal_size=size, run_before=keys())
+
+
+@pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+def test_snapshot_viewer(snap_compare: Any, size: tuple[int, int]) -> None:
+    assert snap_compare(app_for("commander"), terminal_size=size, run_before=keys("2", "v"))
+
+
+@pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+def test_object_editor(snap_compare: Any, size: tuple[int, int]) -> None:
+    app = app_for("analyst", with_object=True)
+    assert snap_compare(app, terminal_size=size, run_before=keys("enter"))
+
+
+@pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+def test_conflict_view(snap_compare: Any, size: tuple[int, int]) -> None:
+    app = app_for("analyst", conflict=True)
+    assert snap_compare(app, terminal_size=size, run_before=keys("c"))

@@ -1,0 +1,371 @@
+"""`RoleScreen`: what every role's screen shares.
+
+The top bar (operation indicator, who this console is), the map, the node list, the status
+line and the footer; the actions for everyone (Update Position: pick the point on the map, then
+Enter; Start Alert with a reason; Clear own alert); the help screen and the command palette
+(`RoleCommands`, listing every action of the role). It is the only place that calls the
+`ConsoleSession`: `act` runs an action and turns `ActionError` into a notification.
+
+Changes arrive as `WorldChanged` messages; map and positions are redrawn at most every
+`REDRAW_S` (high-rate updates are coalesced), everything else at once.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, ClassVar, TypeVar
+
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
+from textual.command import DiscoveryHit, Hit, Hits, Provider
+from textual.containers import Horizontal
+from textual.widgets import Footer, Static
+
+from wm_console.rendering.overlay import Marker, MarkerKind
+from wm_console.screens.common import ConsoleScreen
+from wm_console.screens.help import HelpScreen
+from wm_console.screens.prompts import AlertReasonDialog
+from wm_console.services import (
+    ActionError,
+    AlertsChanged,
+    AnnotationsChanged,
+    ConsoleSession,
+    MapChanged,
+    NodesChanged,
+    Notice,
+    ObjectsChanged,
+    OperationChanged,
+    PoisChanged,
+    PositionsChanged,
+    RobotsChanged,
+    SnapshotsChanged,
+)
+from wm_console.widgets.events import WorldChanged
+from wm_console.widgets.indicator import OperationIndicator
+from wm_console.widgets.mapview import MapView
+from wm_console.widgets.status import StatusLine
+from wm_console.widgets.tables import NodeList
+from wmds.core.errors import WmdsError
+
+T = TypeVar("T")
+REDRAW_S = 0.2  # map and markers are redrawn at most this often
+TROUBLE_EVERY_S = 5.0  # a failing store is reported at most this often
+
+PERSON_KINDS = {
+    "commander": MarkerKind.COMMANDER,
+    "operator": MarkerKind.OPERATOR,
+    "analyst": MarkerKind.ANALYST,
+}
+ROBOT_KINDS = {"mapper": MarkerKind.MAPPER, "surveyor": MarkerKind.SURVEYOR}
+
+
+@dataclass(frozen=True, slots=True)
+class RoleAction:
+    """One action of the role, for the help screen and the command palette."""
+
+    action: str  # the screen's action name (``action_<name>``)
+    title: str
+    key: str
+    help: str
+
+
+COMMON_ACTIONS: tuple[RoleAction, ...] = (
+    RoleAction("update_position", "Update Position", "u", "pick your position on the map"),
+    RoleAction("start_alert", "Start Alert", "r", "raise an alert, with a reason"),
+    RoleAction("clear_alert", "Clear own alert", "R", "clear your alert"),
+    RoleAction("help", "Help", "?", "every key of this screen"),
+)
+
+
+class RoleCommands(Provider):
+    """The command palette: every action of the role's screen."""
+
+    def _actions(self) -> list[tuple[str, RoleAction, Callable[[], Any]]]:
+        screen = self.screen
+        if not isinstance(screen, RoleScreen):
+            return []
+        return [
+            (f"{a.title} ({a.key})", a, partial(screen.run_action, a.action))  # Textual's
+            for a in screen.role_actions()
+        ]
+
+    async def discover(self) -> Hits:
+        for text, action, run in self._actions():
+            yield DiscoveryHit(text, run, help=action.help)
+
+    async def search(self, query: str) -> Hits:
+        matcher = self.matcher(query)
+        for text, action, run in self._actions():
+            score = matcher.match(text)
+            if score > 0:
+                yield Hit(score, matcher.highlight(text), run, help=action.help)
+
+
+class RoleScreen(ConsoleScreen[None]):
+    """The main screen of one role; subclasses add panels, bindings and `ACTIONS`."""
+
+    COMMANDS: ClassVar[set[Any]] = {RoleCommands}
+    ROLE_TITLE = "Console"
+    ACTIONS: ClassVar[tuple[RoleAction, ...]] = ()
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("u", "update_position", "Position"),
+        Binding("r", "start_alert", "Alert"),
+        Binding("R", "clear_alert", "Clear alert", show=False),
+        Binding("question_mark,f1", "help", "Help"),
+        Binding("escape", "cancel", "Cancel", show=False),
+    ]
+
+    def __init__(self, session: ConsoleSession) -> None:
+        super().__init__()
+        self.session = session
+        self.picking: str | None = None  # what the next point picked on the map is for
+        self._dirty: set[type[Notice]] = set()
+        self._redraw_pending = False
+        self._trouble_at = -math.inf
+
+    # -- layout ------------------------------------------------------------------------------
+
+    def compose(self) -> ComposeResult:
+        with Horizontal(id="topbar"):
+            yield OperationIndicator(id="operation")
+            yield Static(id="identity")
+        yield from self.compose_body()
+        yield StatusLine(id="status")
+        yield Footer()
+
+    def compose_body(self) -> ComposeResult:
+        yield MapView(id="map")
+        yield NodeList(id="nodes")
+
+    def on_mount(self) -> None:
+        try:
+            self.refresh_all()
+            self.say(self.ready_text())
+        except WmdsError as exc:
+            self.store_trouble(exc)
+
+    def ready_text(self) -> str:
+        return "Ready. ? help, ctrl+p every action."
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def act(self, what: Callable[[], T], done: str | Callable[[T], str] | None = None) -> T | None:
+        """Run a session action; a refusal or failure is a notification, never a traceback."""
+        try:
+            result = what()
+        except ActionError as exc:
+            self.notify(str(exc), title="Not done", severity="error", timeout=6)
+            self.say(str(exc), "error")
+            return None
+        except WmdsError as exc:  # the store itself failed (e.g. an attached node is gone)
+            self.store_trouble(exc)
+            return None
+        if done is not None:
+            message = done(result) if callable(done) else done
+            self.notify(message, timeout=3)
+            self.say(message, "ok")
+        return result
+
+    def store_trouble(self, exc: Exception) -> None:
+        """Say (at most every few seconds) that the world model could not be read/written."""
+        now = time.monotonic()
+        if now - self._trouble_at > TROUBLE_EVERY_S:
+            self._trouble_at = now
+            message = f"world model unavailable: {exc}"
+            self.notify(message, title="Store", severity="error", timeout=6)
+            self.say(message, "error")
+
+    def say(self, message: str, kind: str = "info") -> None:
+        for status in self.query(StatusLine):
+            status.say(message, kind)
+
+    def role_actions(self) -> list[RoleAction]:
+        return [*self.ACTIONS, *COMMON_ACTIONS]
+
+    @property
+    def map_view(self) -> MapView:
+        return self.query_one(MapView)
+
+    # -- picking on the map ------------------------------------------------------------------
+
+    PICK_PROMPTS: ClassVar[dict[str, str]] = {
+        "position": "Update Position: move the cursor to where you are, Enter to confirm",
+        "poi": "Designate POI: move the cursor to the point, Enter to confirm",
+        "initial_pose": "Initial pose: move the cursor to the robot, Enter to confirm",
+    }
+
+    def start_pick(self, purpose: str) -> None:
+        self.picking = purpose
+        self.show_map()
+        self.map_view.focus()
+        self.say(self.PICK_PROMPTS[purpose] + " (Esc cancels)", "prompt")
+
+    def show_map(self) -> None:
+        """Make the map visible (roles whose map is in a tab switch to it)."""
+
+    def on_map_view_cell_selected(self, event: MapView.CellSelected) -> None:
+        event.stop()
+        purpose, self.picking = self.picking, None
+        if purpose is None:
+            self.opened_on_map(event)
+            return
+        self.picked(purpose, event.x, event.y)
+
+    def picked(self, purpose: str, x: float, y: float) -> None:
+        if purpose == "position":
+            self.act(
+                lambda: self.session.update_position(x, y),
+                lambda p: f"position updated to ({p.x:.1f}, {p.y:.1f})",
+            )
+            self.redraw_now()
+
+    def opened_on_map(self, event: MapView.CellSelected) -> None:
+        """Enter / click on the map outside of a pick: roles open what is there."""
+
+    def action_cancel(self) -> None:
+        if self.picking is not None:
+            self.picking = None
+            self.say("cancelled")
+
+    # -- actions for everyone ----------------------------------------------------------------
+
+    def action_update_position(self) -> None:
+        self.start_pick("position")
+
+    def action_start_alert(self) -> None:
+        def reason_given(reason: str | None) -> None:
+            if reason:
+                self.act(lambda: self.session.start_alert(reason), f"alert started: {reason}")
+                self.refresh_nodes()
+
+        self.app.push_screen(AlertReasonDialog(), reason_given)
+
+    def action_clear_alert(self) -> None:
+        self.act(self.session.clear_own_alert, "your alert is cleared")
+        self.refresh_nodes()
+
+    def action_help(self) -> None:
+        keys = [(a.key, f"{a.title}: {a.help}") for a in self.role_actions()]
+        self.app.push_screen(HelpScreen(f"{self.ROLE_TITLE}: keys", keys))
+
+    # -- changes -----------------------------------------------------------------------------
+
+    def on_world_changed(self, message: WorldChanged) -> None:
+        try:
+            self.world_changed(message.notice)
+        except WmdsError as exc:
+            self.store_trouble(exc)
+
+    def world_changed(self, notice: Notice) -> None:
+        if isinstance(notice, OperationChanged):
+            self.refresh_indicator()
+            self.refresh_identity()
+        elif isinstance(notice, NodesChanged | AlertsChanged):
+            self.refresh_nodes()
+            self.schedule_redraw(PositionsChanged)
+        elif isinstance(notice, MapChanged | PositionsChanged | RobotsChanged):
+            self.schedule_redraw(type(notice))
+        else:
+            self.changed(notice)
+
+    def changed(self, notice: Notice) -> None:
+        """POIs, snapshots, objects, annotations: subclasses refresh their panels."""
+        if isinstance(notice, PoisChanged | SnapshotsChanged | ObjectsChanged | AnnotationsChanged):
+            self.schedule_redraw(PositionsChanged)
+
+    def schedule_redraw(self, kind: type[Notice]) -> None:
+        self._dirty.add(kind)
+        if not self._redraw_pending:
+            self._redraw_pending = True
+            self.set_timer(REDRAW_S, self._redraw)
+
+    def _redraw(self) -> None:
+        self._redraw_pending = False
+        try:
+            self.redraw()
+        except WmdsError as exc:
+            self.store_trouble(exc)
+
+    def redraw(self) -> None:
+        dirty, self._dirty = self._dirty, set()
+        if MapChanged in dirty:
+            self.refresh_map()
+        self.refresh_markers()
+        if RobotsChanged in dirty or PositionsChanged in dirty:
+            self.refresh_robots()
+
+    def redraw_now(self) -> None:
+        self.refresh_markers()
+        self.refresh_nodes()
+
+    # -- refreshing --------------------------------------------------------------------------
+
+    def refresh_all(self) -> None:
+        self.refresh_indicator()
+        self.refresh_identity()
+        self.refresh_nodes()
+        self.refresh_map()
+        self.refresh_panels()
+        self.refresh_markers()
+        self.refresh_robots()
+
+    def refresh_identity(self) -> None:
+        op = self.session.operation()
+        text = Text()
+        text.append(f" {self.ROLE_TITLE} ", style="bold reverse")
+        text.append(f" {self.session.name}")
+        if self.session.role == "commander":
+            if op.holds_command:
+                text.append("  COMMAND HELD", style="bold green")
+            else:
+                text.append("  a: assume command", style="yellow")
+        for identity in self.query("#identity").results(Static):
+            identity.update(text)
+
+    def refresh_nodes(self) -> None:
+        for table in self.query(NodeList):
+            table.show(self.session.nodes())
+
+    def refresh_map(self) -> None:
+        for view in self.query(MapView):
+            view.set_grid(self.session.grid())
+
+    def refresh_panels(self) -> None:
+        """Role panels (POIs, snapshots, objects)."""
+
+    def refresh_robots(self) -> None:
+        """Robot status panels."""
+
+    def refresh_markers(self) -> None:
+        markers = list(self.markers())
+        for view in self.query(MapView):
+            view.set_markers(markers)
+
+    def markers(self) -> Iterable[Marker]:
+        session = self.session
+        for poi in session.pois():
+            yield Marker(MarkerKind.POI, poi.x, poi.y, label=str(poi.number), key=poi.poi_id)
+        for shot in session.snapshots():
+            yield Marker(MarkerKind.SNAPSHOT, shot.pose.x, shot.pose.y, key=shot.snapshot_id)
+        for obj in session.objects():
+            if obj.x is None or obj.y is None:
+                continue
+            kind = MarkerKind.HAZARD if obj.hazard else MarkerKind.OBJECT
+            yield Marker(kind, obj.x, obj.y, label=obj.title, key=obj.object_id)
+        for node in session.nodes():
+            pose = node.pose
+            if pose is None or not (math.isfinite(pose.x) and math.isfinite(pose.y)):
+                continue
+            if node.is_robot:
+                kind = ROBOT_KINDS.get(node.robot_kind, MarkerKind.ROBOT)
+                yield Marker(kind, pose.x, pose.y, label=node.name, heading=pose.heading,
+                             pin=True, key=node.node_id)  # fmt: skip
+            else:
+                kind = PERSON_KINDS.get(node.role, MarkerKind.PERSON)
+                style = "bold white on red" if node.alert_active else None
+                yield Marker(kind, pose.x, pose.y, label=node.name, style=style, key=node.node_id)

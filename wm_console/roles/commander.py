@@ -1,0 +1,332 @@
+"""`CommanderScreen` (``--role commander``): the map with tabs of POIs, snapshots and stored
+objects beside it, and the nodes.
+
+``a`` Assume Command (needed for the rest), ``o`` / ``x`` Start / Stop Operation, ``p``
+designate a POI (pick on the map, then a label), Delete removes the POI selected in the list,
+``v`` (or Enter on a snapshot, or on its thumbnail on the map) opens a snapshot, ``m`` marks the
+selected snapshot as an object of interest (notes, hazard, Store), ``C`` clears all alerts,
+``1``/``2``/``3`` show the POIs, snapshots, stored objects (Enter opens one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
+from textual.containers import Horizontal, Vertical
+from textual.widgets import TabbedContent, TabPane
+
+from wm_console.rendering.grid import cell_to_char
+from wm_console.rendering.overlay import MarkerKind, markers_at
+from wm_console.roles.base import RoleAction, RoleScreen
+from wm_console.screens.objects import ConflictView, ObjectEdit, ObjectEditor
+from wm_console.screens.prompts import PoiLabelDialog
+from wm_console.screens.snapshot import SnapshotViewer
+from wm_console.services import (
+    ActionError,
+    Notice,
+    ObjectInConflict,
+    ObjectsChanged,
+    PoisChanged,
+    SnapshotsChanged,
+    StoredObject,
+)
+from wm_console.widgets.image import decode_jpeg
+from wm_console.widgets.mapview import MapView
+from wm_console.widgets.tables import ModelTable, NodeList, ObjectsTable, PoiList, SnapshotList
+from wmds.core.errors import WmdsError
+
+
+class ObjectActions:
+    """Opening, editing and resolving objects of interest (commander and analyst)."""
+
+    session: Any
+    app: Any
+    act: Any  # RoleScreen.act
+
+    def open_object(self, object_id: str) -> None:
+        obj = self.session.object(object_id)
+        if obj is None:
+            self.notify_missing(f"object {object_id} is not held here")
+            return
+        if obj.conflict:
+            self.open_conflict(obj)
+            return
+        image = (
+            decode_jpeg(self.session.snapshot_jpeg(obj.snapshot_id)) if obj.snapshot_id else None
+        )
+        shot = self.session.snapshot(obj.snapshot_id) if obj.snapshot_id else None
+
+        def save(edit: ObjectEdit) -> bool:
+            try:
+                self.session.update_object(
+                    object_id, title=edit.title, notes=edit.notes, hazard=edit.hazard
+                )
+            except ObjectInConflict as exc:
+                self.app.notify(str(exc), title="Edited elsewhere too", severity="warning")
+                if exc.obj is not None:
+                    self.app.call_later(self.open_conflict, exc.obj)
+                return True
+            except (ActionError, WmdsError) as exc:  # shown; the editor stays open
+                self.app.notify(str(exc), title="Not saved", severity="error")
+                return False
+            self.app.notify(f"saved “{edit.title}”", timeout=3)
+            return True
+
+        self.app.push_screen(ObjectEditor(obj, shot, image, save))
+
+    def open_conflict(self, obj: StoredObject) -> None:
+        def resolve(choose: str | None, merge: Mapping[str, Any] | None) -> bool:
+            done = self.act(
+                lambda: self.session.resolve_object(obj.object_id, choose=choose, merge=merge),
+                "conflict resolved",
+            )
+            return done is not None
+
+        self.app.push_screen(ConflictView(obj, resolve))
+
+    def notify_missing(self, message: str) -> None:
+        self.app.notify(message, severity="warning")
+
+
+class CommanderScreen(ObjectActions, RoleScreen):
+    ROLE_TITLE = "Commander"
+    ACTIONS: ClassVar[tuple[RoleAction, ...]] = (
+        RoleAction("assume_command", "Assume Command", "a", "enable the commander's actions"),
+        RoleAction("release_command", "Release command", "-", "let another commander take it"),
+        RoleAction("start_operation", "Start Operation", "o", "every indicator turns green"),
+        RoleAction("stop_operation", "Stop Operation", "x", "every indicator turns red"),
+        RoleAction("designate_poi", "Designate POI", "p", "pick a point on the map, label it"),
+        RoleAction("remove_poi", "Remove POI", "Delete", "remove the POI selected in the list"),
+        RoleAction("open_snapshot", "Open snapshot", "v", "view the selected snapshot"),
+        RoleAction("mark_object", "Mark object of interest", "m", "store the selected snapshot"),
+        RoleAction("clear_all_alerts", "Clear all alerts", "C", "clear every active alert"),
+        RoleAction("tab('pois')", "POIs list", "1", "show the POIs"),
+        RoleAction("tab('snapshots')", "Snapshots list", "2", "show the snapshots"),
+        RoleAction("tab('objects')", "Stored objects", "3", "show the stored objects"),
+        RoleAction("resolve", "Resolve conflict", "c", "the selected object's versions"),
+    )
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("a", "assume_command", "Assume cmd"),
+        Binding("o", "start_operation", "Start op"),
+        Binding("x", "stop_operation", "Stop op"),
+        Binding("p", "designate_poi", "POI"),
+        Binding("delete", "remove_poi", "Remove POI", show=False),
+        Binding("v", "open_snapshot", "View snap", show=False),
+        Binding("m", "mark_object", "Mark OOI", show=False),
+        Binding("C", "clear_all_alerts", "Clear alerts", show=False),
+        Binding("c", "resolve", "Conflict", show=False),
+        Binding("1", "tab('pois')", "POIs", show=False),
+        Binding("2", "tab('snapshots')", "Snaps", show=False),
+        Binding("3", "tab('objects')", "Objects", show=False),
+    ]
+
+    def compose_body(self) -> ComposeResult:
+        with Horizontal(id="body"):
+            yield MapView(id="map")
+            with Vertical(id="side"):
+                with TabbedContent(id="tabs", initial="pois"):
+                    with TabPane("1 POIs", id="pois"):
+                        yield PoiList(id="poi-list")
+                    with TabPane("2 Snaps", id="snapshots"):
+                        yield SnapshotList(id="snapshot-list")
+                    with TabPane("3 Objects", id="objects"):
+                        yield ObjectsTable(id="objects-table")
+                yield NodeList(id="nodes")
+
+    def on_mount(self) -> None:
+        super().on_mount()
+        self.map_view.focus()
+
+    def ready_text(self) -> str:
+        if self.session.holds_command():
+            return "You hold command. o start, x stop, p POI, ? help"
+        return "Press a to Assume Command. ? help, ctrl+p every action."
+
+    # -- refreshing --------------------------------------------------------------------------
+
+    def changed(self, notice: Notice) -> None:
+        super().changed(notice)
+        if isinstance(notice, PoisChanged):
+            self.refresh_pois()
+        elif isinstance(notice, SnapshotsChanged):
+            self.refresh_snapshots()
+        elif isinstance(notice, ObjectsChanged):
+            self.refresh_objects()
+            self.refresh_snapshots()
+            if notice.conflicts:
+                self.notify(
+                    f"{len(notice.conflicts)} object(s) edited concurrently: 3, then c to resolve",
+                    severity="warning",
+                )
+
+    def refresh_panels(self) -> None:
+        self.refresh_pois()
+        self.refresh_snapshots()
+        self.refresh_objects()
+
+    def refresh_pois(self) -> None:
+        self.query_one(PoiList).show(self.session.pois())
+
+    def refresh_snapshots(self) -> None:
+        numbers = {p.poi_id: p.number for p in self.session.pois(include_removed=True)}
+        self.query_one(SnapshotList).show(self.session.snapshots(), numbers)
+
+    def refresh_objects(self) -> None:
+        self.query_one(ObjectsTable).show(self.session.objects())
+
+    # -- actions -----------------------------------------------------------------------------
+
+    def action_tab(self, tab: str) -> None:
+        self.query_one(TabbedContent).active = tab
+        table = {"pois": PoiList, "snapshots": SnapshotList, "objects": ObjectsTable}[tab]
+        self.query_one(table).focus()
+
+    def action_assume_command(self) -> None:
+        self.act(self.session.assume_command, "you hold command")
+        self.refresh_identity()
+        self.refresh_indicator()
+
+    def action_release_command(self) -> None:
+        self.act(self.session.release_command, "command released")
+        self.refresh_identity()
+        self.refresh_indicator()
+
+    def action_start_operation(self) -> None:
+        self.act(self.session.start_operation, "operation STARTED")
+        self.refresh_indicator()
+
+    def action_stop_operation(self) -> None:
+        self.act(self.session.stop_operation, "operation STOPPED")
+        self.refresh_indicator()
+
+    def action_clear_all_alerts(self) -> None:
+        self.act(self.session.clear_all_alerts, lambda c: f"{len(c)} alert(s) cleared")
+        self.refresh_nodes()
+
+    def action_designate_poi(self) -> None:
+        if not self.session.allowed("designate_poi"):
+            self.act(lambda: self.session.designate_poi(0.0, 0.0))  # says why
+            return
+        self.start_pick("poi")
+
+    def picked(self, purpose: str, x: float, y: float) -> None:
+        if purpose != "poi":
+            super().picked(purpose, x, y)
+            return
+
+        def label_given(label: str | None) -> None:
+            if label is None:
+                self.say("cancelled")
+                return
+            poi = self.act(
+                lambda: self.session.designate_poi(x, y, label),
+                lambda p: f"POI {p.number} designated at ({p.x:.1f}, {p.y:.1f})",
+            )
+            if poi is not None:
+                self.refresh_pois()
+                self.refresh_markers()
+
+        self.app.push_screen(PoiLabelDialog(f"at ({x:.1f}, {y:.1f})"), label_given)
+
+    def action_remove_poi(self) -> None:
+        poi_id = self.query_one(PoiList).selected
+        if poi_id is None:
+            self.notify("no POI selected (1 shows the list)", severity="warning")
+            return
+        poi = self.session.poi(poi_id)
+        number = poi.number if poi is not None else "?"
+        self.act(lambda: self.session.remove_poi(poi_id), f"POI {number} removed")
+        self.refresh_pois()
+        self.refresh_markers()
+
+    def _selected_snapshot(self) -> str | None:
+        shot = self.query_one(SnapshotList).selected
+        if shot is None:
+            self.notify("no snapshot yet (2 shows the list)", severity="warning")
+        return shot
+
+    def action_open_snapshot(self) -> None:
+        shot = self._selected_snapshot()
+        if shot is not None:
+            self.open_snapshot(shot)
+
+    def action_mark_object(self) -> None:
+        shot = self._selected_snapshot()
+        if shot is not None:
+            self.mark_object(shot)
+
+    def action_resolve(self) -> None:
+        object_id = self.query_one(ObjectsTable).selected
+        obj = self.session.object(object_id) if object_id is not None else None
+        if obj is None or not obj.conflict:
+            self.notify("the selected object has no concurrent versions", timeout=3)
+            return
+        self.open_conflict(obj)
+
+    def on_model_table_chosen(self, event: ModelTable.Chosen) -> None:
+        event.stop()
+        if isinstance(event.table, SnapshotList):
+            self.open_snapshot(event.key)
+        elif isinstance(event.table, ObjectsTable):
+            self.open_object(event.key)
+        elif isinstance(event.table, PoiList):
+            poi = self.session.poi(event.key)
+            if poi is not None:
+                self.map_view.move_cursor_to(poi.x, poi.y)
+
+    def opened_on_map(self, event: MapView.CellSelected) -> None:
+        view = event.map_view
+        vp = view.viewport()
+        at = cell_to_char(vp, event.gx, event.gy)
+        if at is None:
+            return
+        for marker in markers_at(vp, view.grid, view.markers, *at):
+            if marker.kind is MarkerKind.SNAPSHOT:
+                self.open_snapshot(marker.key)
+                return
+            if marker.kind in (MarkerKind.OBJECT, MarkerKind.HAZARD):
+                self.open_object(marker.key)
+                return
+
+    def open_snapshot(self, snapshot_id: str) -> None:
+        shot = self.session.snapshot(snapshot_id)
+        if shot is None:
+            self.notify(f"snapshot {snapshot_id} is not held here", severity="warning")
+            return
+        image = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
+        poi = self.session.poi(shot.poi) if shot.poi else None
+        label = f"POI {poi.number} {poi.label}".strip() if poi is not None else ""
+
+        def closed(result: str | None) -> None:
+            if result == "mark":
+                self.mark_object(snapshot_id)
+
+        self.app.push_screen(SnapshotViewer(shot, image, poi_label=label), closed)
+
+    def mark_object(self, snapshot_id: str) -> None:
+        shot = self.session.snapshot(snapshot_id)
+        if shot is None:
+            self.notify(f"snapshot {snapshot_id} is not held here", severity="warning")
+            return
+        existing = next((o for o in self.session.objects() if o.snapshot_id == snapshot_id), None)
+        if existing is not None:
+            self.open_object(existing.object_id)
+            return
+        image = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
+
+        def store(edit: ObjectEdit) -> bool:
+            stored = self.act(
+                lambda: self.session.store_object_from_snapshot(
+                    snapshot_id, edit.title, notes=edit.notes, hazard=edit.hazard
+                ),
+                lambda o: f"stored “{o.title}”" + (" (HAZARD)" if o.hazard else ""),
+            )
+            if stored is not None:
+                self.refresh_objects()
+                self.refresh_markers()
+            return stored is not None
+
+        self.app.push_screen(ObjectEditor(None, shot, image, store))

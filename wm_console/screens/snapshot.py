@@ -1,0 +1,61 @@
+"""`SnapshotViewer`: one snapshot as large as the terminal allows (half blocks), with where and
+when it was taken; the commander marks it as an object of interest from here (``m``)."""
+
+from __future__ import annotations
+
+from PIL import Image
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding, BindingType
+from textual.widgets import Footer, Static
+
+from wm_console.screens.common import ConsoleScreen
+from wm_console.services import SnapshotView
+from wm_console.widgets.image import ImageView
+from wm_console.widgets.indicator import OperationIndicator
+from wm_console.widgets.tables import clock
+
+
+class SnapshotViewer(ConsoleScreen[str | None]):
+    """Dismissed with ``"mark"`` when the person asks to mark it as an object of interest."""
+
+    BINDINGS: list[BindingType] = [
+        Binding("escape,q", "close", "Back"),
+        Binding("m", "mark", "Mark as object of interest"),
+    ]
+
+    def __init__(
+        self, shot: SnapshotView, image: Image.Image | None, *, poi_label: str = "",
+        can_mark: bool = True,
+    ) -> None:  # fmt: skip
+        super().__init__()
+        self.shot = shot
+        self.image = image
+        self.poi_label = poi_label
+        self.can_mark = can_mark
+
+    def compose(self) -> ComposeResult:
+        yield OperationIndicator(id="operation")
+        yield ImageView(self.image, placeholder="the image is not held here", id="snapshot-image")
+        s = self.shot
+        info = Text()
+        info.append("Snapshot ", style="bold")
+        info.append(
+            f"by {s.robot_name} at {clock(s.taken_ms)} UTC, ({s.pose.x:.1f}, {s.pose.y:.1f})"
+        )
+        if self.poi_label:
+            info.append(f", {self.poi_label}")
+        info.append(f", {s.width}x{s.height}")
+        yield Static(info, id="snapshot-info")
+        yield Footer()
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if action == "mark" and not self.can_mark:
+            return None
+        return True
+
+    def action_close(self) -> None:
+        self.dismiss(None)
+
+    def action_mark(self) -> None:
+        self.dismiss("mark")
