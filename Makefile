@@ -4,12 +4,17 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-test
 BSTAMP := $(VENV)/.installed-bench
+DSTAMP := $(VENV)/.installed
 
 .PHONY: test lint pytest bench demo clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+
+$(DSTAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e .
+	touch $@
 
 $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet -e '.[test]'
@@ -34,10 +39,9 @@ BENCH_ARGS ?= --quick
 bench: $(BSTAMP)
 	$(PY) bench/bench_sim.py $(BENCH_ARGS)
 
-demo:
-	@echo "The demonstration is not built yet (it arrives with the last issue)."
-	@echo "Today: 'make test' runs the replication core's tests; 'make bench' runs the benchmarks."
-	@exit 1
+# DEMO_ARGS: e.g. --reset (forget the last run's world model), --role analyst, --no-console
+demo: $(DSTAMP)
+	$(PY) -m wm_console.demo $(DEMO_ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

@@ -6,10 +6,12 @@ Prints progress lines, then as its last line one JSON object: `map_iou` (mean of
 occupied cells and the IoU of the free cells of the mapper's map against the ground truth
 rasterized on the map's own origin and shape, over the explored area, i.e. the map's known
 cells), `map_iou_occupied`, `map_iou_free`, `explored_fraction` (known free cells of the map
-over the ground-truth free cells inside the building bounds), `pose_rmse_m` (both robots,
-position error of the estimate against truth at every tick), `nav_success_rate`, `nav_trials`,
-`cpu_fraction_mapper` and `cpu_fraction_surveyor` (process CPU time of the agent's ticks per
-simulated second at its real-time tick rate: a share of one core).
+over the ground-truth free cells inside the building bounds), `map_wall_coverage` (share of the
+obstacle cells next to known-free floor that the map has occupied; not part of `map_iou`),
+`pose_rmse_m` (both robots, position error of the estimate against truth at every tick),
+`nav_success_rate`, `nav_trials`, `cpu_fraction_mapper` and `cpu_fraction_surveyor` (process
+CPU time of the agent's ticks per simulated second at its real-time tick rate: a share of one
+core).
 
     python bench/bench_robots.py --quick
 """
@@ -94,11 +96,23 @@ def map_metrics(agent: MapperAgent, world: World) -> dict[str, float]:
               & (ys[:, None] > ymin) & (ys[:, None] < ymax))  # fmt: skip
     floor = inside & ~truth
     explored = float(np.count_nonzero(free & floor)) / max(1, np.count_nonzero(floor))
+    # Completeness of the walls (not part of map_iou): obstacle cells facing a floor cell the map
+    # knows is free (a 4-neighbour), and the share of them the map has occupied; a map that left
+    # wall cells unknown to keep them out of the IoU would score low here.
+    seen_floor = free & ~truth
+    faces = np.zeros_like(truth)
+    faces[1:, :] |= seen_floor[:-1, :]
+    faces[:-1, :] |= seen_floor[1:, :]
+    faces[:, 1:] |= seen_floor[:, :-1]
+    faces[:, :-1] |= seen_floor[:, 1:]
+    faces &= truth
+    coverage = float(np.count_nonzero(faces & occ)) / max(1, np.count_nonzero(faces))
     return {
         "map_iou": round(0.5 * (i_occ + i_free), 4),
         "map_iou_occupied": round(i_occ, 4),
         "map_iou_free": round(i_free, 4),
         "explored_fraction": round(explored, 4),
+        "map_wall_coverage": round(coverage, 4),
     }
 
 

@@ -51,6 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="the console to open here (default commander)",
     )
     parser.add_argument(
+        "--group",
+        default="239.255.70.70",
+        metavar="ADDR",
+        help="the team's multicast group (default 239.255.70.70, as wmds run)",
+    )
+    parser.add_argument(
+        "--port", type=int, default=47070, help="the team's multicast port (default 47070)"
+    )
+    parser.add_argument(
         "--no-console",
         action="store_true",
         help="start the robots only, until Ctrl-C (join them from other terminals)",
@@ -68,7 +77,9 @@ def team_key(data: Path) -> Path:
     return path
 
 
-def robot_command(kind: str, name: str, extra: Sequence[str], data: Path, key: Path) -> list[str]:
+def robot_command(
+    kind: str, name: str, extra: Sequence[str], data: Path, key: Path, net: Sequence[str]
+) -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -80,11 +91,12 @@ def robot_command(kind: str, name: str, extra: Sequence[str], data: Path, key: P
         str(data / name),
         "--team-key",
         str(key),
+        *net,
         *extra,
     ]
 
 
-def console_command(role: str, data: Path, key: Path) -> list[str]:
+def console_command(role: str, data: Path, key: Path, net: Sequence[str]) -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -97,6 +109,7 @@ def console_command(role: str, data: Path, key: Path) -> list[str]:
         str(data / role),
         "--team-key",
         str(key),
+        *net,
     ]
 
 
@@ -116,7 +129,7 @@ def stop_all(procs: Sequence[subprocess.Popen[bytes]]) -> None:
 
 
 @contextlib.contextmanager
-def robots(data: Path, key: Path) -> Iterator[list[subprocess.Popen[bytes]]]:
+def robots(data: Path, key: Path, net: Sequence[str]) -> Iterator[list[subprocess.Popen[bytes]]]:
     """The robot processes, logging to DATA/NAME.log, stopped on leaving."""
     procs: list[subprocess.Popen[bytes]] = []
     try:
@@ -124,7 +137,7 @@ def robots(data: Path, key: Path) -> Iterator[list[subprocess.Popen[bytes]]]:
             log = (data / f"{name}.log").open("ab")
             procs.append(
                 subprocess.Popen(
-                    robot_command(kind, name, extra, data, key),
+                    robot_command(kind, name, extra, data, key, net),
                     stdin=subprocess.DEVNULL,
                     stdout=log,
                     stderr=log,
@@ -132,6 +145,11 @@ def robots(data: Path, key: Path) -> Iterator[list[subprocess.Popen[bytes]]]:
                 )
             )
             log.close()
+            print(
+                f"wm-demo: {name} started (pid {procs[-1].pid}, log {data / name}.log)",
+                file=sys.stderr,
+                flush=True,
+            )
         yield procs
     finally:
         stop_all(procs)
@@ -158,7 +176,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, on_signal)
     print(f"wm-demo: state in {data}, team key {key}", file=sys.stderr, flush=True)
-    with robots(data, key) as procs:
+    net = ["--group", args.group, "--port", str(args.port)]
+    with robots(data, key, net) as procs:
         if args.no_console:
             print("wm-demo: robots running; Ctrl-C stops them", file=sys.stderr, flush=True)
             try:
@@ -170,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for proc in failed:
                 print(f"wm-demo: a robot stopped (exit {proc.returncode}); see the logs in {data}")
             return 1 if failed else 0
-        console = subprocess.Popen(console_command(args.role, data, key))
+        console = subprocess.Popen(console_command(args.role, data, key, net))
         try:
             return console.wait()
         except KeyboardInterrupt:

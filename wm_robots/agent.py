@@ -20,7 +20,7 @@ reason. Time is the caller's `now` (seconds); ticks come every `dt` seconds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import Any
 
@@ -43,7 +43,9 @@ OCCUPIED = 65  # percent: cells at or above are obstacles for localisation and b
 # Defaults of the configs (module constants: frozen, shared).
 _SENSOR = SensorModel(sigma=0.05, max_beams=80, exponent=0.5)
 _MOTION = MotionNoise(0.05, 0.02, 0.05, 0.01)
-_LOG_ODDS = LogOddsParams(l_occ=0.85, l_free=-0.6)
+_LOG_ODDS = LogOddsParams(
+    l_occ=0.85, l_free=-0.4, free_margin_cells=1.0, grazing_cells=1.5, snap_logodds=1.5
+)
 _MAPPER_PLANNER = PlannerConfig(robot_radius_m=0.28, unknown="blocked")
 _MAPPER_FOLLOWER = FollowerConfig(max_speed=0.45, lookahead_m=0.4, goal_tolerance_m=0.2)
 _SURVEYOR_PLANNER = PlannerConfig(robot_radius_m=0.30, unknown="blocked")
@@ -137,6 +139,10 @@ class MapperConfig:
     frontier_min_size: int = 4
     explore_coarsen: int = 2
     done_after_s: float = 3.0
+    retry_failed_s: float = 20.0
+    blocked_fail_s: float = 1.5
+    backoff_s: float = 1.0
+    backoff_speed: float = 0.1
     stop_m: float = 0.08
     slow_m: float = 0.4
 
@@ -187,6 +193,9 @@ class MapperAgent:
         self._progress_t = 0.0
         self._progress_s = 0.0
         self._failed: list[tuple[float, float]] = []
+        self._failed_reset_t = -math.inf
+        self._blocked_since: float | None = None
+        self._backoff_until = -math.inf
         self.exploration_done = False
         self._no_frontier_since: float | None = None
         self._force_replan = False
@@ -200,6 +209,8 @@ class MapperAgent:
         self.exploration_done = False
         self._no_frontier_since = None
         self._failed.clear()
+        self._blocked_since = None
+        self._backoff_until = -math.inf
 
     # --------------------------------------------------------------------------- tick
     def tick(
@@ -278,6 +289,12 @@ class MapperAgent:
         if self.exploration_done:
             self.status = "explore: done"
             return 0.0, 0.0
+        if now < self._backoff_until:
+            v, _, rear_blocked = _safe_command(-cfg.backoff_speed, 0.0, scan, cfg.robot_radius,
+                                               cfg.stop_m, cfg.slow_m)  # fmt: skip
+            if not rear_blocked:
+                return v, 0.0
+            self._backoff_until = -math.inf
         stuck = self._follower is not None and now - self._progress_t > cfg.stuck_s
         if stuck and self._target is not None:
             self._failed.append(self._target)
@@ -301,10 +318,23 @@ class MapperAgent:
             return 0.0, 0.0
         v, w, blocked = _safe_command(cmd.v, cmd.w, scan, cfg.robot_radius, cfg.stop_m, cfg.slow_m)
         if blocked:
-            self._plan_t = -math.inf  # replan at the next tick with the fresh map
+            if self._blocked_since is None:
+                self._blocked_since = now
+            if now - self._blocked_since >= cfg.blocked_fail_s and self._target is not None:
+                # Wedged (e.g. a gap the coarse plan thought passable, or a door jamb): give
+                # up this target, back off a little and choose another.
+                self._failed.append(self._target)
+                self._blocked_since = None
+                self._backoff_until = now + cfg.backoff_s
+                self._follower, self._target = None, None
+                self.status = "explore: blocked, backing off"
+                return 0.0, 0.0
+            # Replan soon with the fresh map (not every tick: each choice costs a plan).
+            self._plan_t = min(self._plan_t, now + 0.5 - cfg.explore_replan_s)
             self._force_replan = True
             self.status = "explore: blocked, replanning"
             return 0.0, w
+        self._blocked_since = None
         self.status = (
             f"explore: to frontier ({self._target[0]:.1f}, {self._target[1]:.1f})"
             if (self._target)
@@ -345,15 +375,25 @@ class MapperAgent:
             return  # the periodic check: the current target is still worth going to
         grid, res, ox, oy = _coarsen(m.to_occupancy(), m.resolution, m.origin_x, m.origin_y,
                                      cfg.explore_coarsen)  # fmt: skip
-        costs = cost_map(grid, res, cfg.planner)
+        # On the coarse grid an obstacle may lie anywhere in its cell: inflate by half the
+        # extra cell size too, so gaps the fine map cannot pass are not planned through.
+        coarse = replace(cfg.planner, robot_radius_m=cfg.planner.robot_radius_m
+                         + 0.5 * (res - m.resolution))  # fmt: skip
+        costs = cost_map(grid, res, coarse)
         cell = (math.floor((self.pose.x - ox) / res), math.floor((self.pose.y - oy) / res))
         dist = distance_field(costs, cell, res)
         frontiers = find_frontiers(grid, res, ox, oy, min_size=cfg.frontier_min_size)
-        for _ in range(3):
+        for _ in range(4):
             choice = choose_frontier(
                 frontiers, (self.pose.x, self.pose.y), res, ox, oy,
                 distance_field=dist, exclude=self._failed,
             )  # fmt: skip
+            if choice is None and self._failed and now - self._failed_reset_t >= cfg.retry_failed_s:
+                # Targets that failed earlier (often while the map around a door was still
+                # thin) get another chance before exploration is declared done.
+                self._failed.clear()
+                self._failed_reset_t = now
+                continue
             if choice is None:
                 self._follower = None
                 self._target = None
@@ -367,7 +407,7 @@ class MapperAgent:
                 return
             self._no_frontier_since = None
             frame = GridFrame.for_grid(grid, res, ox, oy)
-            result = plan(grid, frame, (self.pose.x, self.pose.y), choice.target, cfg.planner,
+            result = plan(grid, frame, (self.pose.x, self.pose.y), choice.target, coarse,
                           costs=costs)  # fmt: skip
             if isinstance(result, NoPath):
                 self._failed.append(choice.target)

@@ -14,6 +14,11 @@ a new meta.
 
 One update per cell per scan: a cell crossed by several beams of a scan gets `l_free` once, a
 hit cell gets `l_occ` once, and a cell both hit and crossed in one scan counts as hit.
+
+Two optional refinements of the inverse sensor model (`LogOddsParams`, off by default): free
+updates stop a margin before each hit that grows at grazing incidence (beams skimming a wall do
+not carve it free), and a hit next to a confidently occupied cell along its beam is credited to
+that cell (range noise does not grow walls a cell thicker). See docs/robots.md.
 """
 
 from __future__ import annotations
@@ -43,12 +48,29 @@ class LogOddsParams:
     l_min: float = -2.0
     l_max: float = 3.5
     free_on_no_return: bool = True  # a beam without return clears cells up to max_range
+    # Hit-aware free space (all off by default, the plain model above): a beam clears cells
+    # only up to ``range - margin`` with ``margin = max(free_margin_cells, grazing_cells /
+    # sin(incidence)) * resolution``, capped at `max_free_margin_m`, so that beams skimming
+    # along a wall do not carve its cells free (incidence estimated from the neighbouring
+    # beams' endpoints).
+    free_margin_cells: float = 0.0
+    grazing_cells: float = 0.0
+    max_free_margin_m: float = 1.0
+    # Hit association: a hit falling in a cell below `snap_logodds` while the cell one step
+    # before or after it along the beam is at or above it is credited to that confident cell
+    # (range noise and small pose errors then do not grow walls a cell thicker). None: off.
+    # Meant with free_margin_cells >= 1, so the beam does not clear the cell it was moved from.
+    snap_logodds: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.l_free < 0 < self.l_occ):
             raise ValueError(f"need l_free < 0 < l_occ, got {self.l_free}, {self.l_occ}")
         if not (self.l_min < 0 < self.l_max):
             raise ValueError(f"need l_min < 0 < l_max, got {self.l_min}, {self.l_max}")
+        if not (self.free_margin_cells >= 0 and self.grazing_cells >= 0):
+            raise ValueError("free_margin_cells and grazing_cells must be >= 0")
+        if not (self.max_free_margin_m >= 0):
+            raise ValueError(f"max_free_margin_m must be >= 0, got {self.max_free_margin_m}")
 
 
 class OccupancyMap:
@@ -191,11 +213,17 @@ class OccupancyMap:
         if r.shape != a.shape:
             raise ValueError(f"ranges {r.shape} and angles {a.shape} differ")
         hit = np.isfinite(r) & (r < max_range) & (r >= 0)
-        clear = np.where(hit, r, max_range if self.params.free_on_no_return else 0.0)
+        p = self.params
         cos, sin = np.cos(a), np.sin(a)
-        end_x, end_y = x + clear * cos, y + clear * sin
-        box_x0, box_x1 = float(end_x.min(initial=x)), float(end_x.max(initial=x))
-        box_y0, box_y1 = float(end_y.min(initial=y)), float(end_y.max(initial=y))
+        hit_r = np.where(hit, r, 0.0)
+        end_x, end_y = x + hit_r * cos, y + hit_r * sin
+        margin = self._free_margins(hit, hit_r, end_x, end_y, a, cos, sin)
+        clear = np.where(hit, np.maximum(0.0, hit_r - margin),
+                         max_range if p.free_on_no_return else 0.0)  # fmt: skip
+        far_x, far_y = x + np.maximum(clear, hit_r) * cos, y + np.maximum(clear, hit_r) * sin
+        pad = self.resolution  # room for a hit credited one cell further along its beam
+        box_x0, box_x1 = float(far_x.min(initial=x)) - pad, float(far_x.max(initial=x)) + pad
+        box_y0, box_y1 = float(far_y.min(initial=y)) - pad, float(far_y.max(initial=y)) + pad
         self.ensure_contains(box_x0, box_y0, box_x1, box_y1)
         res = self.resolution
         # Window of the grid this scan can touch.
@@ -217,20 +245,87 @@ class OccupancyMap:
             cc = np.broadcast_to(cos[:, None], keep.shape)[keep]
             ss = np.broadcast_to(sin[:, None], keep.shape)[keep]
             free[_window_index(x + tt * cc, y + tt * ss, ox, oy, res, win_w, win_h)] = True
+        hx, hy = self._associate_hits(end_x[hit], end_y[hit], cos[hit], sin[hit])
         occ = np.zeros(win_h * win_w, dtype=bool)
-        occ[_window_index(end_x[hit], end_y[hit], ox, oy, res, win_w, win_h)] = True
+        occ[_window_index(hx, hy, ox, oy, res, win_w, win_h)] = True
         free &= ~occ
         free, occ = free.reshape(win_h, win_w), occ.reshape(win_h, win_w)
         view = (slice(gy_lo, gy_hi + 1), slice(gx_lo, gx_hi + 1))
         lo, kn = self.logodds[view], self.known[view]
         before = _export(lo, kn)
-        p = self.params
         lo += np.where(free, np.float32(p.l_free), np.float32(0.0))
         lo += np.where(occ, np.float32(p.l_occ), np.float32(0.0))
         np.clip(lo, p.l_min, p.l_max, out=lo)
         kn |= free | occ
         after = _export(lo, kn)
         self._changed.update(_tiles_of(np.argwhere(before != after), gy_lo, gx_lo, self.tile_size))
+
+    def _free_margins(
+        self,
+        hit: npt.NDArray[np.bool_],
+        r: FloatArray,
+        ex: FloatArray,
+        ey: FloatArray,
+        a: FloatArray,
+        cos: FloatArray,
+        sin: FloatArray,
+    ) -> FloatArray:
+        """Per beam, how far before its hit the free updates stop (m): at least
+        `free_margin_cells`, and `grazing_cells / sin(incidence)` cells, where the incidence is
+        the angle between the beam and the surface through its endpoint and the nearer
+        neighbouring endpoint (`r`: the hit ranges; a beam without a usable neighbour counts as
+        at 30 degrees), capped at `max_free_margin_m`."""
+        p, res = self.params, self.resolution
+        n = len(ex)
+        if n == 0 or (p.free_margin_cells == 0.0 and p.grazing_cells == 0.0):
+            return np.zeros(n)
+        sin_inc = np.full(n, 0.5)
+        if n >= 2 and p.grazing_cells > 0.0:
+            gap = np.abs((a - np.roll(a, 1) + math.pi) % (2 * math.pi) - math.pi)
+            link = hit & np.roll(hit, 1) & (gap < math.radians(5.0))  # beam i and i-1
+            dx, dy = ex - np.roll(ex, 1), ey - np.roll(ey, 1)
+            seg = np.where(link, np.hypot(dx, dy), np.inf)  # segment (i-1, i)
+            # Same surface when the gap between the two endpoints is what a surface at 3
+            # degrees of incidence or more would give (or under 0.3 m).
+            near = np.maximum(0.3, 20.0 * np.minimum(r, np.roll(r, 1)) * gap)
+            seg = np.where(seg < near, seg, np.inf)
+            seg_next = np.roll(seg, -1)  # segment (i, i+1)
+            use_prev = seg <= seg_next
+            tx = np.where(use_prev, dx, np.roll(dx, -1))
+            ty = np.where(use_prev, dy, np.roll(dy, -1))
+            length = np.minimum(seg, seg_next)
+            ok = np.isfinite(length) & (length > 0)
+            cross = np.abs(cos * ty - sin * tx) / np.where(ok, length, 1.0)
+            sin_inc = np.where(ok, np.minimum(1.0, cross), sin_inc)
+        cells = np.maximum(p.free_margin_cells, p.grazing_cells / np.maximum(sin_inc, 1e-3))
+        return np.minimum(p.max_free_margin_m, cells * res)
+
+    def _associate_hits(
+        self, hx: FloatArray, hy: FloatArray, cos: FloatArray, sin: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Hit points, each moved one cell back or forth along its beam when its own cell is
+        not confidently occupied but that neighbour is (`LogOddsParams.snap_logodds`)."""
+        snap = self.params.snap_logodds
+        if snap is None or len(hx) == 0:
+            return hx, hy
+        res = self.resolution
+        bx, by = hx - res * cos, hy - res * sin
+        fx, fy = hx + res * cos, hy + res * sin
+        here, back, fwd = (self._logodds_at(*xy) for xy in ((hx, hy), (bx, by), (fx, fy)))
+        weak = here < snap
+        to_back = weak & (back >= snap) & (back >= fwd)
+        to_fwd = weak & ~to_back & (fwd >= snap)
+        return (np.where(to_back, bx, np.where(to_fwd, fx, hx)),
+                np.where(to_back, by, np.where(to_fwd, fy, hy)))  # fmt: skip
+
+    def _logodds_at(self, xs: FloatArray, ys: FloatArray) -> npt.NDArray[np.float32]:
+        """Log-odds of the cells holding the points (0 outside the grid)."""
+        gx = np.floor((xs - self.origin_x) / self.resolution).astype(np.int64)
+        gy = np.floor((ys - self.origin_y) / self.resolution).astype(np.int64)
+        ok = (gx >= 0) & (gx < self.width) & (gy >= 0) & (gy < self.height)
+        out = np.zeros(len(xs), dtype=np.float32)
+        out[ok] = self.logodds[gy[ok], gx[ok]]
+        return out
 
     def take_changed_tiles(self) -> set[TileIndex]:
         """Tiles (tx, ty) whose exported cells changed since the last call (all tiles holding

@@ -132,3 +132,63 @@ def test_surveyor_teleop_overrides_then_times_out() -> None:
     assert out.state is SurveyorState.TELEOP and out.v > 0
     out = agent.tick(1.0, sim.odometry, sim.scan())
     assert (out.v, out.w) == (0.0, 0.0) and out.state is SurveyorState.IDLE
+
+
+def test_mapper_retries_failed_frontiers_before_declaring_done() -> None:
+    """Frontiers that failed earlier (all of them here) are excluded, but before exploration
+    is declared done they get another chance: the failed list is cleared and a target chosen."""
+    world = load_world()
+    start = spawn_pose(world, "mapper")
+    sim = RobotSim(world, start, np.random.default_rng(3))
+    agent = MapperAgent(start, np.random.default_rng(4), mode=MapperMode.EXPLORE)
+    for k in range(3):
+        agent.tick(k * DT, sim.odometry, sim.scan())
+    agent._choose_target(1.0)
+    assert agent._target is not None
+    # Pretend every frontier failed: exclude a dense lattice of points over the map.
+    xs = np.arange(-5.0, 25.0, 0.4)
+    agent._failed = [(float(x), float(y)) for x in xs for y in xs]
+    agent._force_replan = True
+    agent._choose_target(2.0)
+    assert agent._target is not None and not agent.exploration_done
+    assert len(agent._failed) == 0
+    # A second time within `retry_failed_s`: no retry, it looks for frontiers and then is done.
+    agent._failed = [(float(x), float(y)) for x in xs for y in xs]
+    agent._force_replan = True
+    agent._choose_target(3.0)
+    assert agent._target is None and agent._failed
+    agent._choose_target(3.0 + agent.config.done_after_s)
+    assert agent.exploration_done
+
+
+def test_mapper_gives_up_a_target_it_is_wedged_against_and_backs_off() -> None:
+    """Blocked by the safety layer for `blocked_fail_s` (a wall 0.07 m ahead of the body, the
+    path going through it): the target joins the failed list and the mapper reverses a bit."""
+    from wm_robots.control import PathFollower
+    from wm_robots.world import world_from_dict
+
+    world = world_from_dict(
+        {"bounds": [0, 0, 4, 4], "walls": [[0, 0, 4, 0], [4, 0, 4, 4], [4, 4, 0, 4], [0, 4, 0, 0],
+                                           [2.25, 0, 2.25, 4]]}
+    )  # fmt: skip
+    start = (2.0, 2.0, 0.0)
+    sim = RobotSim(world, start, np.random.default_rng(1))
+    agent = MapperAgent(start, np.random.default_rng(2), mode=MapperMode.EXPLORE)
+    agent.tick(0.0, sim.odometry, sim.scan())
+    target = (3.2, 2.0)
+    agent._target = target
+    agent._follower = PathFollower(((2.0, 2.0), target), agent.config.follower)
+    agent._plan_t = agent._progress_t = 0.1
+    # The replans while blocked would pick the same target in a real map; keep it here.
+    agent._choose_target = lambda now: None  # type: ignore[method-assign]
+    statuses = []
+    for k in range(1, 40):
+        now = 0.1 * k
+        agent._explore(now, sim.scan())
+        statuses.append(agent.status)
+        if target in agent._failed:
+            break
+    assert target in agent._failed, statuses
+    assert any("blocked" in s for s in statuses)
+    v, _ = agent._explore(now + 0.1, sim.scan())
+    assert v < 0.0  # backing off

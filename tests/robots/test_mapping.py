@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wm_robots.lidar import LidarSpec, simulate_scan
-from wm_robots.mapping import LogOddsParams, OccupancyMap
+from wm_robots.mapping import UNKNOWN, LogOddsParams, OccupancyMap
 from wm_robots.world import load_world, world_from_dict
 from wmds.services.grid import GridMeta, OccupancyGrid, tiles_where
 
@@ -181,3 +181,86 @@ def test_export_is_a_grid_service_grid() -> None:
     assert grid.cell_at(0.0, 9.5) > 50  # the west wall, in the middle of its cell
     tx, ty = next(iter(m.take_changed_tiles()))
     np.testing.assert_array_equal(grid.tile(tx, ty), m.to_occupancy()[m.tile_slices(tx, ty)])
+
+
+# ------------------------------------------------------- hit-aware free space, hit association
+def test_free_margin_stops_clearing_before_the_hit() -> None:
+    m = beam_map(params=LogOddsParams(free_margin_cells=2.0))
+    m.integrate_scan((1.05, 1.05, 0.0), [1.0], [0.0], max_range=5.0)  # hit at x = 2.05
+    row = m.to_occupancy()[10]
+    assert row[20] == sigmoid_pct(P.l_occ)  # the hit cell
+    assert row[19] == UNKNOWN  # samples stop 0.2 m before the hit: x < 1.85
+    assert row[18] == sigmoid_pct(P.l_free)
+
+
+def test_grazing_beams_do_not_clear_the_wall_they_skim() -> None:
+    """A wall along y = 1.0 (mid-cell with the half-cell origin) seen at shallow angles: the
+    plain model carves wall cells free with the beams that skim it; the grazing margin does
+    not, and it keeps the cells near perpendicular hits cleared as before."""
+    world = world_from_dict({"bounds": [0, 0, 8, 2], "walls": [[0, 1.0, 8, 1.0]]})
+    spec = LidarSpec(n_beams=720, max_range=8.0, range_sigma=0.0)
+    pose = (0.5, 1.3, 0.0)
+    scan = simulate_scan(world, pose, spec)
+    cleared: dict[str, list[float]] = {}
+    for name, params in {
+        "plain": LogOddsParams(),
+        "margin": LogOddsParams(free_margin_cells=1.0, grazing_cells=1.5),
+    }.items():
+        m = OccupancyMap.centred(4.0, 1.0, size=8.0, resolution=0.05, tile_size=32, params=params)
+        m.integrate_scan(pose, scan.ranges, scan.angles, scan.max_range)
+        truth = world.rasterize(0.05, origin=m.origin, shape=(m.height, m.width))
+        bad = np.argwhere(truth & m.known & (m.logodds < 0))
+        cleared[name] = [m.grid_to_world(int(gx), int(gy))[0] for gy, gx in bad]
+    assert len(cleared["plain"]) > 30  # skimming beams clear wall cells from x = 2 m on
+    assert min(cleared["plain"]) < 2.5
+    # with the margin only beams under about 3 degrees of incidence (x > 6.5 m here) still do
+    assert len(cleared["margin"]) < len(cleared["plain"]) / 4
+    assert all(x > 6.5 for x in cleared["margin"])
+
+
+def test_incidence_margin_is_capped_and_neutral_by_default() -> None:
+    m = beam_map()
+    hit = np.array([True, True, True])
+    ex, ey = np.array([2.0, 2.1, 2.2]), np.array([1.0, 1.002, 1.004])  # a nearly parallel wall
+    a = np.zeros(3)
+    assert np.all(m._free_margins(hit, np.ones(3), ex, ey, a, np.cos(a), np.sin(a)) == 0.0)
+    g = beam_map(params=LogOddsParams(grazing_cells=1.0, max_free_margin_m=0.4))
+    a = np.radians([0.0, 1.0, 2.0])
+    margins = g._free_margins(hit, np.ones(3), ex, ey, a, np.cos(a), np.sin(a))
+    assert np.all(margins <= 0.4 + 1e-12) and margins.max() == pytest.approx(0.4)
+
+
+def test_stray_hit_next_to_a_confident_wall_is_credited_to_the_wall() -> None:
+    params = LogOddsParams(snap_logodds=1.5, free_margin_cells=1.0)
+    m = beam_map(params=params)
+    for _ in range(3):
+        m.integrate_scan((1.05, 1.05, 0.0), [1.0], [0.0], max_range=5.0)  # wall cell x = 20
+    assert m.logodds[10, 20] >= 1.5
+    m.integrate_scan((1.05, 1.05, 0.0), [1.1], [0.0], max_range=5.0)  # a stray hit behind it
+    assert not m.known[10, 21]
+    assert m.logodds[10, 20] == pytest.approx(min(P.l_max, 4 * P.l_occ))
+    m.integrate_scan((1.05, 1.05, 0.0), [0.9], [0.0], max_range=5.0)  # and one in front
+    assert m.logodds[10, 19] < 0  # crossed by earlier beams, not marked occupied
+    plain = beam_map()
+    for r in (1.0, 1.0, 1.0, 1.1):
+        plain.integrate_scan((1.05, 1.05, 0.0), [r], [0.0], max_range=5.0)
+    assert plain.logodds[10, 21] == pytest.approx(P.l_occ)  # without association: a new cell
+
+
+def test_hit_aware_model_maps_a_room_with_thin_walls() -> None:
+    world = world_from_dict(
+        {"bounds": [0, 0, 6, 4], "walls": [[0, 0, 6, 0], [6, 0, 6, 4], [6, 4, 0, 4], [0, 4, 0, 0]],
+         "boxes": [[2.5, 1.5, 3.5, 2.5]]}
+    )  # fmt: skip
+    params = LogOddsParams(l_free=-0.4, free_margin_cells=1.0, grazing_cells=1.5,
+                           snap_logodds=1.5)  # fmt: skip
+    m = OccupancyMap.centred(3.0, 2.0, size=3.0, resolution=0.05, tile_size=32, params=params)
+    spec = LidarSpec(n_beams=360, max_range=8.0, range_sigma=0.01)
+    rng = np.random.default_rng(5)
+    for pose in [(1.0, 1.0, 0.0), (5.0, 1.0, 1.0), (5.0, 3.0, 2.0), (1.0, 3.0, -2.0)] * 5:
+        scan = simulate_scan(world, pose, spec, rng)
+        m.integrate_scan(pose, scan.ranges, scan.angles, scan.max_range)
+    truth = world.rasterize(0.05, origin=m.origin, shape=(m.height, m.width))
+    occ, seen = m.occupied_mask(), truth & m.known
+    assert (occ & ~truth).sum() <= 0.01 * occ.sum()  # no wall grown a cell thicker
+    assert (occ & seen).sum() / (occ | seen).sum() > 0.95
