@@ -60,6 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--port", type=int, default=47070, help="the team's multicast port (default 47070)"
     )
     parser.add_argument(
+        "--iface",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="the address of the interface the team uses (default 127.0.0.1: this machine"
+        " only; give the radio's address to let other machines join)",
+    )
+    parser.add_argument(
         "--no-console",
         action="store_true",
         help="start the robots only, until Ctrl-C (join them from other terminals)",
@@ -176,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, on_signal)
     print(f"wm-demo: state in {data}, team key {key}", file=sys.stderr, flush=True)
-    net = ["--group", args.group, "--port", str(args.port)]
+    net = ["--group", args.group, "--port", str(args.port), "--iface", args.iface]
     with robots(data, key, net) as procs:
         if args.no_console:
             print("wm-demo: robots running; Ctrl-C stops them", file=sys.stderr, flush=True)
