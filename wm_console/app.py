@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import signal
+import threading
+import time
 from collections.abc import Awaitable, Callable
 from typing import Any, ClassVar
 
@@ -24,6 +27,12 @@ from wm_console.services import ConsoleSession
 from wm_console.widgets.events import WorldChanged
 
 EXIT_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+# After SIGTERM or SIGHUP the app has this long to exit cleanly, then the process ends at once.
+# When the terminal itself went away (a dropped SSH link closes the pty), Textual's writer
+# thread can die on EIO and the app's exit then waits forever on its output queue. Nothing is
+# lost by ending the process: local writes are on disk when made, and received records are
+# saved within 50 ms or fetched again from peers.
+EXIT_GRACE = 3.0
 
 
 class ConsoleApp(App[int]):
@@ -72,7 +81,11 @@ class ConsoleApp(App[int]):
                 self._signals.append(signum)
 
     def _signalled(self, signum: signal.Signals) -> None:
-        self.exit(128 + int(signum))
+        code = 128 + int(signum)
+        threading.Thread(
+            target=_end_after, args=(EXIT_GRACE, code), name="exit-watchdog", daemon=True
+        ).start()
+        self.exit(code)
 
     @work(exclusive=True, group="changes")
     async def pump_changes(self) -> None:
@@ -100,3 +113,10 @@ class ConsoleApp(App[int]):
         on_exit, self._on_exit = self._on_exit, None
         if on_exit is not None:
             await on_exit()
+
+
+def _end_after(seconds: float, code: int) -> None:
+    """End the process with `code` if it is still running after `seconds` (a daemon thread:
+    a clean exit before then ends it first)."""
+    time.sleep(seconds)
+    os._exit(code)
