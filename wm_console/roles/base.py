@@ -53,7 +53,7 @@ from wm_console.widgets.tables import NodeList
 from wmds.core.errors import WmdsError
 
 T = TypeVar("T")
-REDRAW_S = 0.2  # map and markers are redrawn at most this often
+REDRAW_S = 0.3  # map and markers are redrawn at most this often
 TROUBLE_EVERY_S = 5.0  # a failing store is reported at most this often
 
 PERSON_KINDS = {

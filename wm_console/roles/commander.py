@@ -95,7 +95,7 @@ class CommanderScreen(ObjectActions, RoleScreen):
     ROLE_TITLE = "Commander"
     ACTIONS: ClassVar[tuple[RoleAction, ...]] = (
         RoleAction("assume_command", "Assume Command", "a", "enable the commander's actions"),
-        RoleAction("release_command", "Release command", "-", "let another commander take it"),
+        RoleAction("release_command", "Release command", "A", "let another commander take it"),
         RoleAction("start_operation", "Start Operation", "o", "every indicator turns green"),
         RoleAction("stop_operation", "Stop Operation", "x", "every indicator turns red"),
         RoleAction("designate_poi", "Designate POI", "p", "pick a point on the map, label it"),
@@ -110,6 +110,7 @@ class CommanderScreen(ObjectActions, RoleScreen):
     )
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("a", "assume_command", "Assume cmd"),
+        Binding("A", "release_command", "Release cmd", show=False),
         Binding("o", "start_operation", "Start op"),
         Binding("x", "stop_operation", "Stop op"),
         Binding("p", "designate_poi", "POI"),
