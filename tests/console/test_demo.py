@@ -85,6 +85,7 @@ def test_the_demo_keeps_its_state_and_reset_keeps_the_key(tmp_path: Path) -> Non
     data = tmp_path / "demo"
     proc, _ = run_demo(data)
     wait_up(data / "mapper.log")
+    wait_up(data / "surveyor.log")
     proc.send_signal(signal.SIGTERM)
     proc.wait(TIMEOUT)
     key = (data / "team.key").read_bytes()
@@ -94,6 +95,7 @@ def test_the_demo_keeps_its_state_and_reset_keeps_the_key(tmp_path: Path) -> Non
 
     proc, _ = run_demo(data, "--reset")
     wait_up(data / "mapper.log")
+    wait_up(data / "surveyor.log")
     proc.send_signal(signal.SIGTERM)
     proc.wait(TIMEOUT)
     assert (data / "team.key").read_bytes() == key  # teammates keep the same key

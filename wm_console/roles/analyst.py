@@ -84,14 +84,6 @@ class AnalystScreen(ObjectActions, RoleScreen):
             return
         self.open_object(object_id)
 
-    def action_resolve(self) -> None:
-        object_id = self.query_one(ObjectsTable).selected
-        obj = self.session.object(object_id) if object_id is not None else None
-        if obj is None or not obj.conflict:
-            self.notify("the selected object has no concurrent versions", timeout=3)
-            return
-        self.open_conflict(obj)
-
     def on_model_table_chosen(self, event: ModelTable.Chosen) -> None:
         event.stop()
         if isinstance(event.table, ObjectsTable):

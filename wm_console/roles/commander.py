@@ -45,6 +45,17 @@ class ObjectActions:
     session: Any
     app: Any
     act: Any  # RoleScreen.act
+    query_one: Any  # Screen.query_one
+    notify: Any  # Screen.notify
+
+    def action_resolve(self) -> None:
+        """The selected object's concurrent versions, in the conflict view."""
+        object_id = self.query_one(ObjectsTable).selected
+        obj = self.session.object(object_id) if object_id is not None else None
+        if obj is None or not obj.conflict:
+            self.notify("the selected object has no concurrent versions", timeout=3)
+            return
+        self.open_conflict(obj)
 
     def open_object(self, object_id: str) -> None:
         obj = self.session.object(object_id)
@@ -258,14 +269,6 @@ class CommanderScreen(ObjectActions, RoleScreen):
         shot = self._selected_snapshot()
         if shot is not None:
             self.mark_object(shot)
-
-    def action_resolve(self) -> None:
-        object_id = self.query_one(ObjectsTable).selected
-        obj = self.session.object(object_id) if object_id is not None else None
-        if obj is None or not obj.conflict:
-            self.notify("the selected object has no concurrent versions", timeout=3)
-            return
-        self.open_conflict(obj)
 
     def on_model_table_chosen(self, event: ModelTable.Chosen) -> None:
         event.stop()
