@@ -58,7 +58,6 @@ import asyncio
 import contextlib
 import json
 import os
-import queue
 import random
 import shutil
 import signal
@@ -66,7 +65,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -79,7 +77,7 @@ BENCH = str(Path(__file__).resolve().parent)
 if BENCH not in sys.path:
     sys.path.insert(0, BENCH)
 
-from live_nodes import IFACE, percentile, private_group  # noqa: E402
+from live_nodes import IFACE, ChildProcess, percentile, private_group  # noqa: E402
 
 PER_PROCESS = 5  # extra nodes per child process
 ALERT_PERIOD_S = 2.0
@@ -514,48 +512,12 @@ ROLE_OF_CHILD: dict[str, Callable[[argparse.Namespace], Actor]] = {
 # -- the parent ---------------------------------------------------------------------------------
 
 
-class Child:
-    """One child process (its own process group); a thread moves its stdout lines to a queue."""
+class Child(ChildProcess):
+    """One child process (its own process group)."""
 
     def __init__(self, kind: str, label: str, command: list[str]) -> None:
+        super().__init__(command, cwd=ROOT, label=label, new_session=True)
         self.kind = kind  # robot, console, extra
-        self.label = label
-        self.proc = subprocess.Popen(
-            command,
-            cwd=ROOT,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=None,
-            text=True,
-            bufsize=1,
-            start_new_session=True,
-        )
-        self.lines: queue.Queue[str | None] = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.put(line)
-        self.lines.put(None)
-
-    def expect(self, word: str, timeout: float) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            try:
-                line = self.lines.get(timeout=max(left, 0.001))
-            except queue.Empty:
-                raise RuntimeError(f"{self.label} gave no {word} line in {timeout:.0f} s") from None
-            if line is None:
-                raise RuntimeError(f"{self.label} exited (rc {self.proc.poll()}) before {word}")
-            if line.startswith(word + " "):
-                return json.loads(line.split(" ", 1)[1])
-
-    def send(self, obj: dict[str, Any]) -> None:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(json.dumps(obj) + "\n")
-        self.proc.stdin.flush()
 
     def peak_rss_mb(self) -> float | None:
         """VmHWM of the process (its peak resident set), MB; None once it has gone."""

@@ -27,7 +27,6 @@ import asyncio
 import contextlib
 import json
 import os
-import queue
 import random
 import shutil
 import signal
@@ -35,7 +34,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -44,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from live_nodes import make_node, percentile, private_group  # noqa: E402
+from live_nodes import ChildProcess, make_node, percentile, private_group  # noqa: E402
 
 TOPIC = "bench"
 PREFIX = "/w"
@@ -139,48 +137,17 @@ async def child_nodes(args: argparse.Namespace) -> int:
 # -- the parent -----------------------------------------------------------------------------
 
 
-class Child:
-    """One child process; a thread moves its stdout lines into a queue."""
+class Child(ChildProcess):
+    """One child process of nodes."""
 
     def __init__(self, command: list[str]) -> None:
-        self.proc = subprocess.Popen(
-            command,
-            cwd=ROOT,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=None,
-            text=True,
-            bufsize=1,
-        )
-        self.lines: queue.Queue[str | None] = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
+        super().__init__(command, cwd=ROOT)
 
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.put(line)
-        self.lines.put(None)
-
-    def expect(self, word: str, timeout: float) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            try:
-                line = self.lines.get(timeout=max(left, 0.001))
-            except queue.Empty:
-                raise RuntimeError(f"a child gave no {word} line in {timeout:.0f} s") from None
-            if line is None:
-                raise RuntimeError(f"a child exited (rc {self.proc.poll()}) before {word}")
-            if line.startswith(word + " ") or line.startswith("RESULT "):
-                out = json.loads(line.split(" ", 1)[1])
-                if "error" in out:
-                    raise RuntimeError(f"a child: {out['error']}")
-                return out
-
-    def send(self, obj: dict[str, Any]) -> None:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(json.dumps(obj) + "\n")
-        self.proc.stdin.flush()
+    def expect(self, word: str, timeout: float, *, also: tuple[str, ...] = ("RESULT",)) -> Any:
+        out = super().expect(word, timeout, also=also)
+        if "error" in out:
+            raise RuntimeError(f"a child: {out['error']}")
+        return out
 
     def close(self) -> None:
         if self.proc.poll() is None:

@@ -1,9 +1,15 @@
-"""Shared by the live benchmarks (bench_live, bench_scale): nodes on a private group, stats."""
+"""Shared by the live benchmarks (bench_live, bench_scale, bench_demo): nodes on a private group,
+stats, and child processes that talk in JSON lines."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import queue
 import random
+import subprocess
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -47,3 +53,50 @@ def make_node(args: argparse.Namespace, name: str, data_dir: Path) -> Any:
         synchronous="NORMAL" if getattr(args, "sync", "full") == "normal" else "FULL",
     )
     return Node(config)
+
+
+class ChildProcess:
+    """A child process whose stdout lines a thread moves into a queue: `expect` waits for the
+    line ``WORD {json}``, `send` writes one JSON line to its stdin."""
+
+    def __init__(
+        self, command: list[str], *, cwd: Path, label: str = "a child", new_session: bool = False
+    ) -> None:
+        self.label = label
+        self.proc = subprocess.Popen(
+            command,
+            cwd=cwd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=None,
+            text=True,
+            bufsize=1,
+            start_new_session=new_session,
+        )
+        self.lines: queue.Queue[str | None] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line)
+        self.lines.put(None)
+
+    def expect(self, word: str, timeout: float, *, also: tuple[str, ...] = ()) -> dict[str, Any]:
+        """The JSON of the next line starting with `word` (or one of `also`)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                line = self.lines.get(timeout=max(left, 0.001))
+            except queue.Empty:
+                raise RuntimeError(f"{self.label} gave no {word} line in {timeout:.0f} s") from None
+            if line is None:
+                raise RuntimeError(f"{self.label} exited (rc {self.proc.poll()}) before {word}")
+            if any(line.startswith(w + " ") for w in (word, *also)):
+                return json.loads(line.split(" ", 1)[1])  # type: ignore[no-any-return]
+
+    def send(self, obj: dict[str, Any]) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(json.dumps(obj) + "\n")
+        self.proc.stdin.flush()
