@@ -1,8 +1,9 @@
 """The `wmds` command: `wmds run` (a headless node serving the REST API), the REST clients
 `put`, `get`, `keys`, `rm`, `watch` and `status`, and `keygen`.
 
-It owns argument parsing and checking (bad arguments: one line on stderr, exit 2), the
-assembly of a node from its options (team key, sealer, node id, REST server, ``node.json``),
+It owns argument parsing and checking (bad arguments: one line on stderr, exit 2; the node
+options themselves are `wmds.node_options`, shared with `wm-robot` and `wm-console`), the
+assembly of a node with its REST server and ``node.json``,
 signal handling of `run` (SIGINT, SIGTERM and SIGHUP stop it cleanly, exit 0), and the
 client side over HTTP with httpx. Runtime failures are one line on stderr and exit 1; no
 command prints a traceback.
