@@ -77,7 +77,7 @@ BENCH = str(Path(__file__).resolve().parent)
 if BENCH not in sys.path:
     sys.path.insert(0, BENCH)
 
-from live_nodes import IFACE, ChildProcess, percentile, private_group  # noqa: E402
+from live_nodes import IFACE, ChildProcess, percentile, private_group, run_parent  # noqa: E402
 
 PER_PROCESS = 5  # extra nodes per child process
 ALERT_PERIOD_S = 2.0
@@ -777,18 +777,7 @@ def main(argv: list[str] | None = None) -> int:
 
         logging.basicConfig(level=logging.WARNING, format=f"{args.child}: %(message)s")
         return asyncio.run(child_run(args))
-    # SIGTERM / SIGHUP unwind like Ctrl-C: the children are killed and the temp dir removed
-    for signum in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, lambda *_: sys.exit(143))
-    started = time.monotonic()
-    try:
-        out = run(args)
-    except RuntimeError as exc:
-        log(f"failed: {exc}")
-        return 1
-    log(f"done in {time.monotonic() - started:.1f} s")
-    print(json.dumps(out), flush=True)
-    return 0
+    return run_parent(run, args, log, (signal.SIGTERM, signal.SIGHUP))
 
 
 if __name__ == "__main__":

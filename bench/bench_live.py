@@ -27,7 +27,6 @@ import json
 import os
 import random
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
@@ -41,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from live_nodes import make_node, percentile, private_group  # noqa: E402
+from live_nodes import make_node, percentile, private_group, run_parent  # noqa: E402
 
 TOPIC = "bench"
 
@@ -594,17 +593,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.child == "zenoh-ping":
             return child_zenoh_ping(args)
         parser.error(f"unknown child role {args.child!r}")
-    # SIGTERM unwinds like Ctrl-C, so the children are terminated and the temp dir removed
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    started = time.monotonic()
-    try:
-        out = run(args)
-    except RuntimeError as exc:
-        log(f"failed: {exc}")
-        return 1
-    log(f"done in {time.monotonic() - started:.1f} s")
-    print(json.dumps(out), flush=True)
-    return 0
+    return run_parent(run, args, log)
 
 
 if __name__ == "__main__":

@@ -7,9 +7,12 @@ import argparse
 import json
 import queue
 import random
+import signal
 import subprocess
+import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -100,3 +103,26 @@ class ChildProcess:
         assert self.proc.stdin is not None
         self.proc.stdin.write(json.dumps(obj) + "\n")
         self.proc.stdin.flush()
+
+
+def run_parent(
+    run: Callable[[argparse.Namespace], dict[str, Any]],
+    args: argparse.Namespace,
+    log: Callable[[str], None],
+    signals: tuple[int, ...] = (signal.SIGTERM,),
+) -> int:
+    """The parent side of a benchmark: `run` it, print its JSON as the last line of stdout.
+
+    `signals` unwind like Ctrl-C, so `run`'s cleanup terminates the children and removes the
+    temporary directory; a `RuntimeError` of `run` is one logged line and exit status 1."""
+    for signum in signals:
+        signal.signal(signum, lambda *_: sys.exit(143))
+    started = time.monotonic()
+    try:
+        out = run(args)
+    except RuntimeError as exc:
+        log(f"failed: {exc}")
+        return 1
+    log(f"done in {time.monotonic() - started:.1f} s")
+    print(json.dumps(out), flush=True)
+    return 0

@@ -409,6 +409,8 @@ class Client:
 
     def stream_events(self, path: str) -> Iterator[dict[str, Any]]:
         """The `data:` events of a server-sent event stream, decoded."""
+        from wmds.api.client import SseDecoder
+
         with (
             self._errors(),
             self._http.stream(
@@ -418,18 +420,11 @@ class Client:
             if response.status_code >= 400:
                 response.read()
                 self._answer(response)
-            lines: list[str] = []
+            decoder = SseDecoder()
             for line in response.iter_lines():
-                if line.startswith(":"):
-                    continue
-                if line == "":
-                    if lines:
-                        yield json.loads("\n".join(lines))
-                        lines = []
-                    continue
-                field, _, value = line.partition(":")
-                if field == "data":
-                    lines.append(value[1:] if value.startswith(" ") else value)
+                event = decoder.feed(line)
+                if event is not None:
+                    yield event
 
 
 def _dump(data: Any, *, pretty: bool = False) -> str:

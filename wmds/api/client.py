@@ -143,20 +143,33 @@ def change_from_json(event: dict[str, Any]) -> KeyChanged:
     )
 
 
-async def _sse_events(lines: AsyncIterator[str]) -> AsyncIterator[dict[str, Any]]:
-    """The ``data:`` events of a server-sent event stream, decoded from JSON."""
-    data: list[str] = []
-    async for line in lines:
+class SseDecoder:
+    """The ``data:`` events of a server-sent event stream, one line at a time: `feed` returns
+    the event (decoded JSON) that a line completes, else None. Used by the async watch here
+    and by the `wmds watch` command."""
+
+    def __init__(self) -> None:
+        self._data: list[str] = []
+
+    def feed(self, line: str) -> Any:
         if line.startswith(":"):
-            continue
+            return None
         if line == "":
-            if data:
-                yield json.loads("\n".join(data))
-                data = []
-            continue
+            data, self._data = self._data, []
+            return json.loads("\n".join(data)) if data else None
         field, _, rest = line.partition(":")
         if field == "data":
-            data.append(rest[1:] if rest.startswith(" ") else rest)
+            self._data.append(rest[1:] if rest.startswith(" ") else rest)
+        return None
+
+
+async def _sse_events(lines: AsyncIterator[str]) -> AsyncIterator[dict[str, Any]]:
+    """The ``data:`` events of a server-sent event stream, decoded from JSON."""
+    decoder = SseDecoder()
+    async for line in lines:
+        event = decoder.feed(line)
+        if event is not None:
+            yield event
 
 
 def _error_text(response: httpx.Response, url: str) -> str:
