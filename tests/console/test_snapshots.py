@@ -44,10 +44,19 @@ async def settle(pilot: Pilot[Any]) -> None:
     await pilot.pause(0.3)
 
 
+def steady_cursors(pilot: Pilot[Any]) -> None:
+    """Stop the blinking of every text cursor on the screen (a focused one stays shown): a
+    blink timer of 0.5 s would otherwise decide what a slow run captures."""
+    for editor in pilot.app.screen.query("Input, TextArea"):
+        editor.cursor_blink = False  # type: ignore[attr-defined]
+
+
 def keys(*pressed: str) -> Any:
     async def run_before(pilot: Pilot[Any]) -> None:
         await settle(pilot)
         await pilot.press(*pressed)
+        await settle(pilot)
+        steady_cursors(pilot)
         await settle(pilot)
 
     return run_before
