@@ -5,9 +5,13 @@ last line, one JSON object of the figures measured (see docs/performance.md and 
 
 Method (also stated in the "method" key of the output):
 
-- latency: clocks of two processes are not comparable, so a pinger process puts a ping and
-  an echo process, whose watcher (subscriber) sees it, at once puts an echo that the pinger
-  watches; latency = round trip / 2. Pings go out one at a time at a low rate.
+- latency: a pinger process puts a ping holding `time.monotonic_ns()` taken just before the
+  put; the watcher (subscriber) of an echo process that sees it reads the same clock (on
+  Linux CLOCK_MONOTONIC is one clock for every process of the machine): latency = the
+  difference, a put on A until a watch on B sees it. The echo then puts a pong that the
+  pinger waits for before the next ping, so pings go out one at a time at a low rate; half
+  that round trip is reported too (``rtt_half_*``): it also holds the pinger's own work after
+  its send (our put's fsync, in particular, which the team does not wait for).
 - ingest: a burst of N small records (distinct keys) from one process to another; the time is
   from the first put until the sender sees the receiver's acknowledgement that it has seen
   all N (so it includes one extra one-way hop). Ours writes with `put_many` in batches.
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import random
@@ -73,27 +78,33 @@ async def child_ours_echo(args: argparse.Namespace) -> int:
     try:
         topic = node.topic(TOPIC)
         seen: set[str] = set()
+        one_way_us: list[float] = []
         done = asyncio.Event()
 
         async def echo() -> None:
             async with topic.watch("/ping") as changes:
                 async for change in changes:
-                    if change.local or change.entry is None:
+                    seen_ns = time.monotonic_ns()
+                    if change.local or change.entry is None or change.entry.value is None:
                         continue
-                    topic.put("/pong", dict(change.entry.value))  # at once: the echo
+                    ping = change.entry.value
+                    if ping.get("measured"):
+                        one_way_us.append((seen_ns - ping["t"]) / 1000.0)
+                    topic.put("/pong", dict(ping))  # at once: the echo
 
         async def ingest() -> None:
-            first: float | None = None
+            # One timeout for the whole burst, not one per change (`wait_for` makes a task per
+            # call, which would cost the receiver more than the node's own work).
             async with topic.watch("/ing", maxsize=args.count + 100) as changes:
-                while len(seen) < args.count:
-                    wait = 3600.0 if first is None else first + args.timeout - time.monotonic()
-                    try:
-                        change = await asyncio.wait_for(changes.__anext__(), max(wait, 0.001))
-                    except (TimeoutError, StopAsyncIteration):
-                        break
-                    if first is None:
-                        first = time.monotonic()
-                    seen.add(change.key)
+                first = await anext(changes, None)
+                if first is not None:
+                    seen.add(first.key)
+                    with contextlib.suppress(TimeoutError):
+                        async with asyncio.timeout(args.timeout):
+                            async for change in changes:
+                                seen.add(change.key)
+                                if len(seen) >= args.count:
+                                    break
             topic.put("/ingack", {"seen": len(seen)})
             done.set()
 
@@ -101,7 +112,7 @@ async def child_ours_echo(args: argparse.Namespace) -> int:
         print("ready", flush=True)
         await done.wait()
         await asyncio.sleep(1.0)  # let the ack go out (and be re-sent on request if lost)
-        emit({"seen": len(seen), "counters": node.counters()})
+        emit({"seen": len(seen), "one_way_us": one_way_us, "counters": node.counters()})
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
@@ -124,10 +135,10 @@ async def child_ours_ping(args: argparse.Namespace) -> int:
 
         put_ns: list[int] = []
 
-        async def ping(i: int, timeout: float) -> float | None:
+        async def ping(i: int, timeout: float, measured: bool = False) -> float | None:
             start = time.perf_counter_ns()
-            topic.put("/ping", {"i": i})
-            put_ns.append(time.perf_counter_ns() - start)  # the put's own time (saved, sent)
+            topic.put("/ping", {"i": i, "t": time.monotonic_ns(), "measured": measured})
+            put_ns.append(time.perf_counter_ns() - start)  # the put's own time (sent, saved)
             deadline = time.monotonic() + timeout
             while True:
                 left = deadline - time.monotonic()
@@ -137,7 +148,8 @@ async def child_ours_ping(args: argparse.Namespace) -> int:
                     change = await asyncio.wait_for(pongs.__anext__(), left)
                 except TimeoutError:
                     return None
-                if change.entry is not None and change.entry.value == {"i": i}:
+                value = change.entry.value if change.entry is not None else None
+                if value is not None and value.get("i") == i:
                     return (time.perf_counter_ns() - start) / 1000.0
 
         # warm up until the echo answers (its watch is set, both sides know each other)
@@ -159,7 +171,7 @@ async def child_ours_ping(args: argparse.Namespace) -> int:
         put_ns.clear()
         for _ in range(args.samples):
             i += 1
-            rtt = await ping(i, 2.0)
+            rtt = await ping(i, 2.0, measured=True)
             if rtt is None:
                 timeouts += 1
             else:
@@ -263,12 +275,19 @@ def child_zenoh_echo(args: argparse.Namespace) -> int:
             "bench/ingack", congestion_control=zenoh.CongestionControl.BLOCK
         )
         seen: set[bytes] = set()
+        one_way_us: list[float] = []
         lock = threading.Lock()
         done = threading.Event()
         first: list[float] = []
 
         def on_ping(sample: Any) -> None:
-            pong.put(sample.payload.to_bytes())  # at once: the echo
+            seen_ns = time.monotonic_ns()
+            payload = sample.payload.to_bytes()
+            _, sent_ns, measured = payload.split()
+            if measured == b"1":
+                with lock:
+                    one_way_us.append((seen_ns - int(sent_ns)) / 1000.0)
+            pong.put(payload)  # at once: the echo
 
         def on_ing(sample: Any) -> None:
             with lock:
@@ -290,7 +309,8 @@ def child_zenoh_echo(args: argparse.Namespace) -> int:
             count = len(seen)
         ack.put(json.dumps({"seen": count}).encode())
         time.sleep(1.0)
-        emit({"seen": count})
+        with lock:
+            emit({"seen": count, "one_way_us": list(one_way_us)})
         for sub in subs:
             sub.undeclare()
     finally:
@@ -316,10 +336,10 @@ def child_zenoh_ping(args: argparse.Namespace) -> int:
         pongs = session.declare_subscriber("bench/pong", on_pong)
         acks = session.declare_subscriber("bench/ingack")
 
-        def ping(i: int, timeout: float) -> float | None:
-            want = str(i).encode()
+        def ping(i: int, timeout: float, measured: bool = False) -> float | None:
             got.clear()
             start = time.perf_counter_ns()
+            want = f"{i} {time.monotonic_ns()} {int(measured)}".encode()
             ping_pub.put(want)
             deadline = time.monotonic() + timeout
             while True:
@@ -348,7 +368,7 @@ def child_zenoh_ping(args: argparse.Namespace) -> int:
         next_at = time.monotonic()
         for _ in range(args.samples):
             i += 1
-            rtt = ping(i, 2.0)
+            rtt = ping(i, 2.0, measured=True)
             if rtt is None:
                 timeouts += 1
             else:
@@ -491,7 +511,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             wait_line(echo, "ready", 20)
             ping = kids.spawn("zenoh-ping", *zport, *load)
             zen = result_of(ping, samples / rate + 90)
-            result_of(echo, 30)
+            zen_echo = result_of(echo, 30)
         finally:
             kids.close()
 
@@ -507,10 +527,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    if not ours["rtt_us"] or not zen["rtt_us"]:
-        raise RuntimeError("no round trip measured")
-    lat = [r / 2 for r in ours["rtt_us"]]
-    zlat = [r / 2 for r in zen["rtt_us"]]
+    lat, zlat = ours_echo["one_way_us"], zen_echo["one_way_us"]
+    if not lat or not zlat or not ours["rtt_us"] or not zen["rtt_us"]:
+        raise RuntimeError("no latency measured")
+    half = [r / 2 for r in ours["rtt_us"]]
+    zhalf = [r / 2 for r in zen["rtt_us"]]
     per_node = [b for r in idles for b in r["bytes_per_s"]]
     out: dict[str, Any] = {
         "latency_median_us": round(statistics.median(lat), 1),
@@ -518,7 +539,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "zenoh_latency_median_us": round(statistics.median(zlat), 1),
         "zenoh_latency_p99_us": round(percentile(zlat, 99), 1),
         "latency_ratio": round(statistics.median(lat) / statistics.median(zlat), 2),
-        # how long our `put` call itself took (save with fsync, seal, send), median
+        # half the ping-pong round trip: also holds the pinger's work after its send
+        "rtt_half_median_us": round(statistics.median(half), 1),
+        "zenoh_rtt_half_median_us": round(statistics.median(zhalf), 1),
+        "rtt_half_ratio": round(statistics.median(half) / statistics.median(zhalf), 2),
+        # how long our `put` call itself took (seal, send, save with fsync), median
         "put_call_median_us": round(ours["put_us"], 1) if ours["put_us"] is not None else None,
         "latency_samples": len(lat),
         "latency_timeouts": ours["timeouts"],
@@ -547,8 +572,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out["quick"] = quick
     out["sync"] = args.sync
     out["method"] = (
-        "latency = RTT/2 of a put answered by a put from the other process's watcher"
-        f" (subscriber), {samples} sequential pings at {rate:.0f}/s after a warm-up;"
+        "latency = from just before a put until the watcher (subscriber) of another process"
+        " sees it, both read time.monotonic_ns() (CLOCK_MONOTONIC: one clock for the"
+        f" machine's processes), {samples} sequential pings at {rate:.0f}/s after a warm-up,"
+        " each answered by a put from that watcher (rtt_half = half that round trip);"
         f" ingest = {count} records of distinct keys, ours with put_many in batches of"
         f" {args.batch}, zenoh with one publisher put each (congestion control BLOCK), from"
         " the first put until the sender sees the receiver's ack of all (one extra hop);"

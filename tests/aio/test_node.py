@@ -380,9 +380,11 @@ async def test_restart_keeps_data_and_id(make_node: MakeNode, tmp_path: Path) ->
     assert record.dot.node == node_id and record.dot.counter == 51  # never reused
 
 
-async def test_nothing_is_sent_before_it_is_saved(
+async def test_while_saves_fail_nothing_more_is_sent(
     make_node: MakeNode, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """A write goes out before its commit, so the first write that fails to save is sent
+    (and the put raises); after that the node holds everything back until a save works."""
     import wmds.aio.node as node_module
 
     a = await make_node("alpha")
@@ -398,13 +400,16 @@ async def test_nothing_is_sent_before_it_is_saved(
     monkeypatch.setattr(node_module, "persist", failing)
     with pytest.raises(StorageError, match="disk full"):
         a.topic("pois").put("/p", {"v": 1})
+    await eventually(lambda: holds(b, "pois", "/p", {"v": 1}), what="the write sent first")
+    with pytest.raises(StorageError, match="disk full"):
+        a.topic("pois").put("/q", {"v": 2})
     sent = a.counters()["datagrams_sent"]
     await asyncio.sleep(0.4)  # beacons and the write's batch are due meanwhile: held back
     assert a.counters()["datagrams_sent"] == sent
-    assert a.counters()["errors"]["persist_failed"] >= 2  # tried again (b's beacons came in)
-    assert b.topic("pois").keys() == []
+    assert a.counters()["errors"]["persist_failed"] >= 3  # tried again (b's beacons came in)
+    assert b.topic("pois").keys() == ["/p"]
     monkeypatch.setattr(node_module, "persist", saved)  # the disk has room again
-    await eventually(lambda: holds(b, "pois", "/p", {"v": 1}), what="the write after the save")
+    await eventually(lambda: holds(b, "pois", "/q", {"v": 2}), what="the write after the save")
 
 
 async def test_received_records_reach_watchers_first_then_one_save_for_many(

@@ -3,7 +3,7 @@
 Run as ``python crash_writer.py PATH RUN [FULL|NORMAL]``. It opens a storage-backed replica on
 PATH (with that `synchronous` mode, FULL by default) and loops: put a distinct key
 ``/crash/RUN/I`` with value ``{"run": RUN, "i": I, "b": b"\\x00\\xff"}``, persist, then print
-``COUNTER I`` (flushed), so every line printed names a write that is on disk. The parent test
+``ORIGIN COUNTER I`` (flushed), so every line printed names a write that is on disk. The parent test
 kills it with SIGKILL mid-burst; it stops by itself after `LIMIT` writes as a safety net.
 """
 
@@ -27,7 +27,7 @@ def main(path: str, run: int, synchronous: Synchronous) -> None:
     for i in range(LIMIT):
         record = replica.put(TOPIC, f"/crash/{run}/{i}", {"run": run, "i": i, "b": b"\x00\xff"}, 0)
         persist(replica, storage)
-        out.write(f"{record.dot.counter} {i}\n")
+        out.write(f"{record.dot.node} {record.dot.counter} {i}\n")
         out.flush()
         while replica.next_event() is not None:
             pass  # nobody listens here; keep memory flat

@@ -312,3 +312,19 @@ def test_the_fast_check_never_accepts_what_the_full_check_refuses(value):
 
     if _plainly_valid(value, 0):
         _check_item(value, "value", 0)  # must not raise
+
+
+def test_origins_are_node_ids_and_their_epochs() -> None:
+    from wmds.core.ids import NODE_ID_MAX, ORIGIN_MAX, check_origin, origin_of
+
+    longest = "n" * NODE_ID_MAX
+    assert origin_of("a-1f2e3d", 0) == "a-1f2e3d"
+    assert origin_of("a-1f2e3d", 7) == "a-1f2e3d.7"
+    assert check_origin(origin_of(longest, 2**30 - 1)) == f"{longest}.{2**30 - 1}"
+    assert len(origin_of(longest, 2**30 - 1)) <= ORIGIN_MAX
+    for bad in (longest + "n", longest + ".x", longest + ".", "." + longest + ".1", longest + ".१"):
+        with pytest.raises(ValidationError):
+            check_origin(bad)
+    for bad_epoch in (-1, 2**30):
+        with pytest.raises(ValidationError):
+            origin_of("a", bad_epoch)

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from tests.helpers import run_and_kill
 from tests.wmds.strategies import small_keys, values
 from wmds.core import Dot, Knowledge, Record, Replica, ReplicaConfig
+from wmds.core.ids import origin_of
 from wmds.storage import SCHEMA_VERSION, SqliteStorage, StorageError, open_replica, persist
 from wmds.storage.rows import knowledge_from_rows, knowledge_rows, record_from_row, record_row
 
@@ -163,6 +164,7 @@ def test_save_is_one_row_per_change_for_a_small_write(tmp_path: Path) -> None:
     storage._conn.set_trace_callback(statements.append)  # type: ignore[union-attr]
     a.put("objects", "/a", {"v": 2}, 0)
     persist(a, storage)
+    storage._conn.set_trace_callback(None)  # type: ignore[union-attr]
     storage.close()
     writes = [s for s in statements if s.split()[0] in ("INSERT", "DELETE", "UPDATE")]
     assert len(writes) == 4, writes  # delete old version, insert new, counter, knowledge of a
@@ -519,15 +521,15 @@ WRITER_TOPIC = "burst"
 
 def _run_and_kill(
     path: Path, run: int, kill_after: int, delay: float, synchronous: str
-) -> list[tuple[int, int]]:
+) -> list[tuple[Dot, int]]:
     """Start the writer, read `kill_after` lines, wait `delay` s and SIGKILL it (mid-burst);
-    return every (counter, i) it printed."""
+    return every (dot, i) it printed."""
     lines = run_and_kill([str(WRITER), str(path), str(run), synchronous], kill_after, delay)
     printed = []
     for line in lines:
         if line.endswith("\n"):  # a line cut by the kill names nothing
-            counter, i = line.split()
-            printed.append((int(counter), int(i)))
+            origin, counter, i = line.split()
+            printed.append((Dot(origin, int(counter)), int(i)))
     return printed
 
 
@@ -541,34 +543,33 @@ def test_counter_is_never_reused_after_sigkill(tmp_path: Path) -> None:
     path = tmp_path / "crash.db"
     cfg = ReplicaConfig(node_id=WRITER_NODE, topics=frozenset({WRITER_TOPIC}))
     rng = random.Random(7)
-    everything: dict[int, tuple[int, int]] = {}  # counter -> (run, i) of every printed write
-    last_counter = 0
+    everything: dict[Dot, tuple[int, int]] = {}  # dot -> (run, i) of every printed write
     for run, (kill_after, synchronous) in enumerate(
         ((200, "FULL"), (333, "NORMAL"), (257, "NORMAL"))
     ):
         delay = rng.uniform(0, 0.006)
         printed = _run_and_kill(path, run, kill_after + rng.randrange(20), delay, synchronous)
-        counters = [counter for counter, _ in printed]
-        assert counters == sorted(set(counters))
-        assert counters[0] > last_counter  # the new run did not reuse the previous one's
-        everything.update((counter, (run, i)) for counter, i in printed)
+        dots = [dot for dot, _ in printed]
+        # one origin a run: the previous run closed cleanly (the check below), so it goes on
+        assert {dot.node for dot in dots} == {origin_of(WRITER_NODE, run)}
+        assert [dot.counter for dot in dots] == sorted({dot.counter for dot in dots})
+        assert not everything.keys() & set(dots)  # no dot of an earlier run was reused
+        everything.update((dot, (run, i)) for dot, i in printed)
 
-        replica, storage = open_replica(path, cfg)
+        replica, storage = open_replica(path, cfg)  # after a kill: a new origin
         with storage:
             storage.check()
+            assert replica.origin == origin_of(WRITER_NODE, run + 1)
             store = replica.store(WRITER_TOPIC)
-            assert store.counter >= max(everything)
-            for counter, (r, i) in everything.items():
-                dot = Dot(WRITER_NODE, counter)
+            for dot, (r, i) in everything.items():
                 assert dot in store.knowledge
                 record = store.record(dot)
                 assert record is not None, dot
                 assert record.key == f"/crash/{r}/{i}"
                 assert record.value == {"run": r, "i": i, "b": b"\x00\xff"}
             nxt = replica.put(WRITER_TOPIC, f"/check/{run}", {"run": run}, 0)
-            assert nxt.dot.counter > max(everything)
+            assert nxt.dot.node == replica.origin and nxt.dot not in everything
             persist(replica, storage)
-            last_counter = nxt.dot.counter
 
 
 def test_each_opening_is_a_new_incarnation_so_message_ids_never_repeat(tmp_path) -> None:
@@ -609,3 +610,110 @@ def test_a_skipped_topic_keeps_its_counter_floor(tmp_path) -> None:
         assert storage.skipped_topics == {"b"}
         replica.subscribe("b")  # a fresh store, but it must not start at counter 1 again
         assert replica.put("b", "/new", {}, 0.0).dot.counter == 6
+
+
+# -- unclean stops: a new origin ----------------------------------------------------------
+
+
+def crash(storage: SqliteStorage) -> None:
+    """Drop the file as a killed process would: no last save, no end of the run."""
+    conn = storage._conn
+    assert conn is not None
+    storage._conn = None
+    conn.close()
+
+
+def value_at(replica: Replica, key: str) -> object:
+    entry = replica.get("objects", key)
+    return None if entry is None else entry.value
+
+
+def test_a_clean_close_keeps_the_origin_an_unclean_stop_starts_a_new_one(tmp_path: Path) -> None:
+    path = tmp_path / "a.db"
+    a, storage = open_replica(path, config("a"))
+    assert a.origin == "a"
+    a.put("objects", "/o", {"v": 1}, 0)
+    persist(a, storage)
+    storage.close()
+    a, storage = open_replica(path, config("a"))
+    assert a.origin == "a"  # closed cleanly: the same origin goes on
+    assert a.put("objects", "/o", {"v": 2}, 0).dot == Dot("a", 2)
+    persist(a, storage)
+    crash(storage)
+
+    a, storage = open_replica(path, config("a"))
+    assert a.origin == "a.1" == origin_of("a", 1)
+    assert a.store("objects").counter == 0  # the new origin starts from 1
+    assert a.get("objects", "/o").winner.dot == Dot("a", 2)  # type: ignore[union-attr]
+    record = a.put("objects", "/o", {"v": 3}, 0)
+    assert record.dot == Dot("a.1", 1) and record.context.get("a") == 2
+    persist(a, storage)
+    crash(storage)
+    a, storage = open_replica(path, config("a"))
+    with storage:
+        assert a.origin == "a.2"
+        assert a.get("objects", "/o").winner.dot == Dot("a.1", 1)  # type: ignore[union-attr]
+    assert open_replica(path, config("a"))[0].origin == "a.2"
+
+
+def test_a_write_sent_but_not_saved_before_a_crash_comes_back_and_is_never_shadowed(
+    tmp_path: Path,
+) -> None:
+    """The live node multicasts a write before its commit. A crash in between leaves a dot
+    that the peer holds and the file lacks: the restarted node must not write another record
+    under that dot (the peer would ignore it), and gets the lost write back from the peer."""
+    from wmds.testing import LinkProfile, SimNetwork
+
+    path = tmp_path / "a.db"
+    net = SimNetwork(seed=3, link=LinkProfile(delay=0.002))
+    a, storage = open_replica(path, config("a", address=("addr-a", 1)))
+    b = Replica(config("b", address=("addr-b", 1)))
+    net.add(a)
+    net.add(b)
+    assert net.run_until_true(lambda: bool(a.peers() and b.peers()), 10.0)
+    a.put("objects", "/k", {"v": 1}, net.now)
+    persist(a, storage)
+    a.put("objects", "/k", {"v": 2}, net.now)  # multicast below, then the process dies
+    net.kick("a")
+    assert net.run_until_true(lambda: value_at(b, "/k") == {"v": 2}, 5.0)
+    crash(storage)
+    net.remove("a")
+
+    a, storage = open_replica(path, config("a", address=("addr-a", 1)))
+    with storage:
+        assert a.get("objects", "/k").value == {"v": 1}  # type: ignore[union-attr]
+        fresh = a.put("objects", "/other", {"v": 0}, 0)
+        assert fresh.dot == Dot("a.1", 1)  # not ("a", 2): that dot is b's record
+        net.add(a)
+        assert net.run_until_true(lambda: value_at(a, "/k") == {"v": 2}, 10.0)
+        a.put("objects", "/k", {"v": 3}, net.now)
+        net.kick("a")
+        for replica in (a, b):
+            assert net.run_until_true(
+                lambda r=replica: (
+                    [v.value for v in r.get("objects", "/k").versions]  # type: ignore[union-attr]
+                    == [{"v": 3}]
+                ),
+                5.0,
+            ), replica.node_id
+        assert a.store("objects").knowledge == b.store("objects").knowledge
+
+
+def test_the_write_ahead_log_is_reserved_once_so_commits_overwrite_it(tmp_path: Path) -> None:
+    from wmds.storage.sqlite import WAL_RESERVE
+
+    path = tmp_path / "a.db"
+    wal = Path(f"{path}-wal")
+    a, storage = open_replica(path, config("a"))
+    assert wal.stat().st_size >= WAL_RESERVE
+    for i in range(200):
+        a.put("objects", f"/o/{i % 20}", {"i": i, "pad": "x" * 200}, 0)
+        persist(a, storage)
+    assert wal.stat().st_size < WAL_RESERVE * 1.25  # checkpoints rewind it: it barely grows
+    storage.close()
+    assert rows(path, "SELECT count(*) FROM meta WHERE name = 'wal-reserve'") == [(0,)]
+    assert reopen(path, config("a"))["objects"]["keys"] == [
+        f"/o/{i}" for i in sorted(range(20), key=str)
+    ]
+    with SqliteStorage(tmp_path / "b.db", synchronous="NORMAL"):
+        assert Path(f"{tmp_path / 'b.db'}-wal").stat().st_size < WAL_RESERVE  # no fsync to spare

@@ -6,14 +6,16 @@ datagrams, the time (`loop.time()`, monotonic) and local writes go into the repl
 datagrams to send, the next timer and events come out. After every input (a batch of
 datagrams, the timer, a local write) the node:
 
-1. after a local write, saves first (`persist`): no counter is announced before it is on
-   disk, so a restarted node never reuses one, and a `put` that returned is on disk;
-2. sends `replica.datagrams_to_send(now)`, sealed, from the unicast socket (multicast to the
+1. sends `replica.datagrams_to_send(now)`, sealed, from the unicast socket (multicast to the
    group, unicast only to IPv4 addresses the core names; errors are counted, never raised);
+2. after a local write, saves (`persist`) before returning: a `put` that returned is on
+   disk, and the team did not wait for its fsync (a crash in between gives the next run a
+   new origin: `SqliteStorage.begin_run`, so no dot is ever reused);
 3. hands `replica.next_event()` events to the watchers;
 4. after received datagrams or the timer, saves within `SAVE_DELAY` (one commit for many
    receptions: the watchers do not wait for the disk);
 5. re-arms the timer from `replica.get_timer()`.
+While saves fail, nothing is sent until one succeeds.
 
 Receiving uses ``loop.add_reader`` and reads until the socket is empty (a batch is capped at
 `READ_BATCH` so other tasks keep running; the reader fires again at once). The node and its
@@ -190,6 +192,12 @@ class Node:
             config.iface,
             "topics " + ",".join(sorted(config.topics)) if config.topics is not None else "all",
         )
+        if replica.origin != node_id:
+            log.info(
+                "node %s did not stop cleanly last time: its writes now carry the origin %s",
+                node_id,
+                replica.origin,
+            )
         if self.insecure:
             log.warning(
                 "node %s is INSECURE: datagrams are neither encrypted nor authenticated", node_id
@@ -532,25 +540,31 @@ class Node:
     def _pump(
         self, now: float, *, local: bool = False, strict: bool = False, timer: bool = False
     ) -> None:
-        """After any input: save, send, hand events to the watchers, re-arm the timer.
+        """After any input: send, save, hand events to the watchers, re-arm the timer.
 
-        After a local write (`local`) the save comes first: a counter is never announced
-        before it is on disk. Received records and timers announce no new counter of ours,
-        so they are sent and handed to the watchers first and saved within `SAVE_DELAY`,
-        many receptions per commit; a crash before that save loses only records that peers
-        still hold (their knowledge is saved with them, so a restarted node asks again).
+        A local write (`local`) is sent, then saved before the call returns (a put that
+        returned is on disk): its fsync is not on the way to the team. A crash between the
+        two may leave peers holding a dot this file lacks; the storage then gives the next
+        run a new origin, so the dot is never reused (`SqliteStorage.begin_run`). Received
+        records and timers are sent and handed to the watchers, and saved within
+        `SAVE_DELAY`, many receptions per commit; a crash before that save loses only
+        records that peers still hold (their knowledge is saved with them, so a restarted
+        node asks again). While saves fail, nothing is sent before a save succeeds.
         """
         replica = self._replica
         assert replica is not None
-        if not (local or self._save_failing):
+        if not self._save_failing:
             self._send(replica, now)
-            self._dispatch(replica)
-            self._schedule_save()
-            self._arm_timer(now, timer=timer)
-            return
-        error = self._save(replica)
-        if error is None:
-            self._send(replica, now)
+            if not local:
+                self._dispatch(replica)
+                self._schedule_save()
+                self._arm_timer(now, timer=timer)
+                return
+            error = self._save(replica)
+        else:
+            error = self._save(replica)
+            if error is None:
+                self._send(replica, now)
         self._dispatch(replica)
         self._arm_timer(now, retry=error is not None, timer=timer)
         if error is not None and strict:

@@ -14,7 +14,7 @@ import msgpack
 
 from wmds.core.dot import Dot
 from wmds.core.errors import DecodeError, ValidationError
-from wmds.core.ids import check_key, check_node_id, check_topic, check_value
+from wmds.core.ids import check_key, check_node_id, check_origin, check_topic, check_value
 from wmds.core.knowledge import Knowledge
 from wmds.core.messages import (
     Address,
@@ -396,7 +396,7 @@ def _knowledge(raw: object) -> Knowledge:
     budget = KNOWLEDGE_EXCEPTIONS_MAX
     for item in raw:
         _expect(isinstance(item, list) and len(item) == 3, "knowledge entry")
-        node = check_node_id(item[0])
+        node = check_origin(item[0])
         _expect(node not in seen, "knowledge entry (repeated origin)")
         seen.add(node)
         base = _uint(item[1])
@@ -428,7 +428,7 @@ def _context(raw: object, origin: str) -> VersionVector:
     assert isinstance(raw, dict)
     entries = {}
     for node, counter in raw.items():
-        name = origin if node == "" else check_node_id(node)
+        name = origin if node == "" else check_origin(node)
         _expect(name not in entries, "context (repeated origin)")
         entries[name] = _uint(counter)
         _expect(entries[name] > 0, "context counter")
@@ -444,7 +444,7 @@ def _decode_records(sender: str, obj: list[Any]) -> Records:
     records: list[Record] = []
     for run in runs:
         _expect(isinstance(run, list) and len(run) == 2, "run")
-        origin = check_node_id(run[0])
+        origin = check_origin(run[0])
         items = run[1]
         _expect(isinstance(items, list) and len(items) % 4 == 0 and items, "run items")
         counter = 0

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from wmds.core.codec import TEXT_MAX
 from wmds.core.errors import ValidationError
-from wmds.core.ids import check_node_id, check_topic
+from wmds.core.ids import check_node_id, check_origin, check_topic
 from wmds.core.messages import Address
 from wmds.core.sendqueue import LEVELS
 
@@ -41,6 +41,10 @@ TEAM_WINNER_ONLY = frozenset({"positions", "map", "teleop"})
 @dataclass(frozen=True)
 class ReplicaConfig:
     node_id: str
+    # The origin of the dots this node writes; None: the node id. The storage layer gives a
+    # node that stopped uncleanly a new one (`wmds.core.ids.origin_of`): a write it sent but
+    # had not saved then can never share its dot with a later one.
+    origin: str | None = None
     address: Address | None = None  # unicast address announced in beacons
     name: str = ""
     role: str = ""
@@ -82,6 +86,8 @@ class ReplicaConfig:
 
     def __post_init__(self) -> None:
         check_node_id(self.node_id)
+        if self.origin is not None:
+            check_origin(self.origin)
         for name in ("name", "role", "jaus_id"):
             if len(getattr(self, name)) > TEXT_MAX:
                 raise ValidationError(f"{name} must be at most {TEXT_MAX} characters")

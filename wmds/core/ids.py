@@ -13,6 +13,8 @@ from typing import Any
 from wmds.core.errors import LimitError, ValidationError
 
 NODE_ID_MAX = 32
+EPOCH_DIGITS_MAX = 10  # an epoch is below 2**30
+ORIGIN_MAX = NODE_ID_MAX + 1 + EPOCH_DIGITS_MAX
 TOPIC_MAX = 32
 KEY_MAX = 256
 KEY_DEPTH_MAX = 16
@@ -39,6 +41,24 @@ def check_node_id(node_id: object) -> str:
             " and must start with a letter or digit"
         )
     return node_id
+
+
+def origin_of(node_id: str, epoch: int) -> str:
+    """The origin id of the dots a node writes in `epoch`: its node id in epoch 0, then
+    ``<node id>.<epoch>`` (a node that stopped uncleanly writes under a new origin)."""
+    if not 0 <= epoch < 2**30:
+        raise ValidationError(f"epoch must be in 0..2**30, got {epoch!r}")
+    return check_node_id(node_id) if epoch == 0 else f"{check_node_id(node_id)}.{epoch}"
+
+
+def check_origin(origin: object) -> str:
+    """The origin of a dot: a node id, possibly followed by '.' and an epoch (`origin_of`)."""
+    if isinstance(origin, str) and NODE_ID_MAX < len(origin) <= ORIGIN_MAX:
+        head, _, epoch = origin.rpartition(".")
+        if head and epoch.isdecimal() and epoch.isascii() and len(epoch) <= EPOCH_DIGITS_MAX:
+            check_node_id(head)
+            return origin
+    return check_node_id(origin)
 
 
 def check_topic(topic: object) -> str:

@@ -99,6 +99,7 @@ class Replica:
     def __init__(self, config: ReplicaConfig) -> None:
         self.config = config
         self.node_id = config.node_id
+        self.origin = config.node_id if config.origin is None else config.origin
         self.address: Address = config.address or (config.node_id, 0)
         seed = config.seed
         if seed is None:
@@ -585,6 +586,7 @@ class Replica:
         store = TopicStore(
             topic,
             self.node_id,
+            origin=self.origin,
             winner_only=topic in self.config.winner_only,
             max_value_bytes=self.config.max_value_bytes,
             value_size=value_size,

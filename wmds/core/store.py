@@ -48,12 +48,16 @@ class TopicStore:
         topic: str,
         node_id: str,
         *,
+        origin: str | None = None,
         winner_only: bool = False,
         max_value_bytes: int = 4 * 1024 * 1024,
         value_size: Callable[[Value], int] | None = None,
     ) -> None:
         self.topic = check_topic(topic)
         self.node_id = node_id
+        # The node of this store writes its dots as `origin` (its node id, or after an
+        # unclean stop a new epoch of it: see `wmds.core.ids.origin_of`).
+        self.origin = node_id if origin is None else origin
         self.winner_only = winner_only
         self.max_value_bytes = max_value_bytes
         self.knowledge = Knowledge()
@@ -96,7 +100,7 @@ class TopicStore:
             context = context.merge(version.context).with_dot(version.dot)
         self.counter += 1
         self._dirty.counter = True
-        record = Record(self.topic, key, value, Dot(self.node_id, self.counter), context)
+        record = Record(self.topic, key, value, Dot(self.origin, self.counter), context)
         self.knowledge.add(record.dot)
         self._dirty.knowledge = True
         for version in held:
@@ -110,9 +114,9 @@ class TopicStore:
         """Merge a record from elsewhere; True when the versions of its key changed."""
         # Our own writes that we no longer remember (state lost), as the record itself or in
         # its context: never reuse their counters.
-        if record.dot.node == self.node_id:
+        if record.dot.node == self.origin:
             self.raise_counter(record.dot.counter)
-        self.raise_counter(record.context.get(self.node_id))
+        self.raise_counter(record.context.get(self.origin))
         if not self.knowledge.add(record.dot):
             return False
         self._dirty.knowledge = True
@@ -139,7 +143,7 @@ class TopicStore:
         grew = self.knowledge.union(knowledge)
         if grew:
             self._dirty.knowledge = True
-            self.raise_counter(self.knowledge.max_counter(self.node_id))
+            self.raise_counter(self.knowledge.max_counter(self.origin))
         return grew
 
     def raise_counter(self, counter: int) -> None:
@@ -195,7 +199,7 @@ class TopicStore:
     def load(self, records: Iterable[Record], knowledge: Knowledge, counter: int) -> None:
         """Restore a saved state (records held, knowledge, last own counter)."""
         self.knowledge = knowledge
-        self.counter = max(counter, knowledge.max_counter(self.node_id))
+        self.counter = max(counter, knowledge.max_counter(self.origin))
         for record in records:
             self._hold(record, self._versions.get(record.key, []))
         self._dirty = Dirty()

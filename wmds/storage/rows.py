@@ -17,7 +17,7 @@ import msgpack
 from wmds.core.codec import MAX_COUNTER, packb, to_runs
 from wmds.core.dot import Dot
 from wmds.core.errors import ValidationError
-from wmds.core.ids import check_key, check_node_id
+from wmds.core.ids import check_key, check_origin
 from wmds.core.knowledge import Knowledge
 from wmds.core.record import Record
 from wmds.core.vclock import VersionVector
@@ -48,7 +48,7 @@ def record_from_row(
     topic: str, origin: object, counter: object, key: object, value: object, context: object
 ) -> Record:
     try:
-        origin_ = check_node_id(origin)
+        origin_ = check_origin(origin)
         key_ = check_key(key)
     except ValidationError as exc:
         raise RowError(str(exc)) from None
@@ -67,7 +67,7 @@ def record_from_row(
     entries: dict[str, int] = {}
     for node, seen in raw.items():
         try:
-            entries[check_node_id(node)] = _counter(seen, "context counter")
+            entries[check_origin(node)] = _counter(seen, "context counter")
         except ValidationError as exc:
             raise RowError(f"context: {exc}") from None
     if entries.get(origin_, 0) >= counter_:
@@ -89,7 +89,7 @@ def knowledge_from_rows(rows: Iterable[tuple[object, object, object]]) -> Knowle
     entries = []
     for origin, base, blob in rows:
         try:
-            node = check_node_id(origin)
+            node = check_origin(origin)
         except ValidationError as exc:
             raise RowError(f"knowledge: {exc}") from None
         base_ = _counter(base, "knowledge base")

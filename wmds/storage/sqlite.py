@@ -7,11 +7,20 @@ replica reopened from its file has exactly the state it had when its last save r
 
 Rules this module keeps:
 
-- **A counter is never reused.** The counter row is written in the same transaction as the
-  records that use it; counter rows are never lowered (an upsert keeps the maximum) and are kept
-  when a topic is dropped, so re-subscribing later cannot restart at 1. On load the counter is
-  the maximum of the stored counter, the highest own counter in the records and in the
-  knowledge, so even an inconsistent file cannot make the node reuse one.
+- **A dot is never reused.** A dot is (origin, counter); the node writes as origin
+  `Replica.origin`. Within a run, the counter row is written in the same transaction as the
+  records that use it; counter rows are never lowered (an upsert keeps the maximum) and are
+  kept when a topic is dropped, so re-subscribing later cannot restart at 1. On load the
+  counter is the maximum of the stored counter, the highest counter of the origin in the
+  records and in the knowledge, so even an inconsistent file cannot make the node reuse one.
+- **A run that did not end cleanly ends its origin.** The live node multicasts a local write
+  before its commit returns (the fsync is then off the path to the team), so a crash, a kill
+  or a power loss between the two can leave a dot that peers hold and this file does not.
+  `begin_run` marks the file as in use and `close` unmarks it after its last save; a file
+  found still marked was left uncleanly, so its next run gets a new epoch: the origin becomes
+  ``<node id>.<epoch>`` (`wmds.core.ids.origin_of`) with counters from 1, and the old origin
+  is never written again (its records, a lost one included, come back from peers as anyone
+  else's).
 - **A save that returned is on disk** with the default ``synchronous="FULL"`` (the WAL is
   fsynced at every commit); ``"NORMAL"`` survives process crashes but may lose the last
   commits on power loss. A save that failed raises `StorageError` and keeps its changes: the
@@ -43,7 +52,7 @@ from typing import Literal
 
 from wmds.core.config import ReplicaConfig
 from wmds.core.errors import ValidationError
-from wmds.core.ids import check_node_id
+from wmds.core.ids import check_node_id, origin_of
 from wmds.core.knowledge import Knowledge
 from wmds.core.record import Record
 from wmds.core.replica import Changes, Replica
@@ -63,6 +72,14 @@ FORMAT = "wmds"
 APPLICATION_ID = 0x574D4453  # "WMDS", in the SQLite header: `file` and tools can tell it is ours
 
 Synchronous = Literal["FULL", "NORMAL"]
+
+# With synchronous=FULL every commit fsyncs the write-ahead log. An fsync that grows the file
+# also commits the file system's metadata journal, so a fresh (growing) log is measured here
+# at 300-400 us a commit and one that is overwritten at about 200 us, with less variance. The
+# log is grown to WAL_RESERVE once at opening, then rewound; checkpoints every
+# WAL_CHECKPOINT_PAGES keep it from growing again (each costs one fsync of the database).
+WAL_RESERVE = 2 << 20  # bytes
+WAL_CHECKPOINT_PAGES = 400  # of the 4 KiB pages: 1.6 MiB, under WAL_RESERVE
 
 _TABLES = ("meta", "counters", "records", "knowledge")
 _SCHEMA = (
@@ -114,6 +131,7 @@ class SqliteStorage:
         self._stores: dict[str, TopicStore] = {}  # the store object whose state each topic holds
         self._knowledge: dict[str, dict[str, KnowledgeRow]] = {}  # knowledge rows as on disk
         self._pending: Changes | None = None  # changes of a failed save, written by the next one
+        self._run_begun = False  # `begin_run` marked the file in use: `close` unmarks it
         self._conn: sqlite3.Connection | None = None
         with self._errors("opening"):
             conn = sqlite3.connect(self.path, timeout=timeout, isolation_level=None)
@@ -128,6 +146,8 @@ class SqliteStorage:
                     raise StorageError(f"{self.path}: cannot use write-ahead logging (got {mode})")
                 conn.execute(f"PRAGMA synchronous = {synchronous}")
                 self._init_schema()
+                if synchronous == "FULL":
+                    self._reserve_wal(conn)
             if node_id is not None:
                 self.claim_node_id(node_id)
         except BaseException:
@@ -209,6 +229,40 @@ class SqliteStorage:
             )
         return incarnation
 
+    def begin_run(self) -> int:
+        """Mark the file as used by a running node and return the node's epoch (see the
+        module docstring): the stored one, or one more when the last run did not end with
+        `close` (its counter rows are then deleted: the new origin starts from 1)."""
+        conn = self._open_conn()
+        # Synced in any mode: with synchronous=NORMAL a power loss may take the last commits,
+        # never this one, so a run whose writes could be lost is always known as unclean.
+        with self._errors("starting a run"):
+            conn.execute("PRAGMA synchronous = FULL")
+        try:
+            epoch = self._mark_running(conn)
+        finally:
+            with self._errors("starting a run"):
+                conn.execute(f"PRAGMA synchronous = {self.synchronous}")
+        self._run_begun = True
+        return epoch
+
+    def _mark_running(self, conn: sqlite3.Connection) -> int:
+        with self._errors("starting a run"), self._transaction(conn):
+            query = "SELECT name, value FROM meta WHERE name IN ('epoch', 'running')"
+            rows = dict(conn.execute(query).fetchall())
+            epoch = rows.get("epoch", 0)
+            if type(epoch) is not int or not 0 <= epoch < 2**30:
+                raise self._corrupt("epoch", ValueError(repr(epoch)))
+            if rows.get("running", 0):
+                epoch += 1
+                if epoch >= 2**30:
+                    raise StorageError(f"{self.path}: too many unclean stops (epoch {epoch})")
+                conn.execute("DELETE FROM counters")
+            conn.executemany(
+                "INSERT OR REPLACE INTO meta VALUES (?, ?)", [("epoch", epoch), ("running", 1)]
+            )
+        return epoch
+
     def load_topic(self, replica: Replica, topic: str) -> None:
         """Restore one stored topic into `replica` (subscribing it), e.g. when it subscribes
         to a topic at run time that `load_into` skipped."""
@@ -220,14 +274,14 @@ class SqliteStorage:
                     f"{self.path}: cannot load topic {topic!r} into a replica that already holds"
                     " data in it (load before writing)"
                 )
-        records, knowledge, counter, rows = self._read_topic(topic, replica.node_id)
+        records, knowledge, counter, rows = self._read_topic(topic, replica.origin)
         replica.load_topic(topic, records, knowledge, counter)
         self._stores[topic] = replica.store(topic)
         self._knowledge[topic] = rows
         self.skipped_topics.discard(topic)
 
     def _read_topic(
-        self, topic: str, node_id: str
+        self, topic: str, origin: str
     ) -> tuple[list[Record], Knowledge, int, dict[str, KnowledgeRow]]:
         conn = self._open_conn()
         with self._errors(f"loading topic {topic!r}"), self._transaction(conn, "BEGIN"):
@@ -254,7 +308,7 @@ class SqliteStorage:
         for record in records:
             knowledge.add(record.dot)  # holding a record means knowing its dot
         # Never below a counter the file shows we used, whatever row is stale.
-        counter = max(counter, knowledge.max_counter(node_id))
+        counter = max(counter, knowledge.max_counter(origin))
         disk_rows = {origin: (base, blob) for origin, base, blob in stored}
         return records, knowledge, counter, disk_rows
 
@@ -383,6 +437,10 @@ class SqliteStorage:
         try:
             if self._pending is not None:
                 self.save(Changes({}, set()))
+            if self._run_begun:
+                with self._errors("ending the run"), self._transaction(conn):
+                    conn.execute("INSERT OR REPLACE INTO meta VALUES ('running', 0)")
+                self._run_begun = False
         finally:
             self._conn = None
             conn.close()
@@ -408,6 +466,18 @@ class SqliteStorage:
         if self._conn is None:
             raise StorageError(f"{self.path} is closed")
         return self._conn
+
+    def _reserve_wal(self, conn: sqlite3.Connection) -> None:
+        """Grow the write-ahead log to `WAL_RESERVE` and rewind it (see `WAL_RESERVE`)."""
+        conn.execute(f"PRAGMA wal_autocheckpoint = {WAL_CHECKPOINT_PAGES}")
+        wal = Path(f"{self.path}-wal")
+        with suppress(OSError):
+            if wal.stat().st_size >= WAL_RESERVE:
+                return
+        with self._transaction(conn):  # one transaction, its pages freed again at once
+            conn.execute("INSERT INTO meta VALUES ('wal-reserve', zeroblob(?))", (WAL_RESERVE,))
+            conn.execute("DELETE FROM meta WHERE name = 'wal-reserve'")
+        conn.execute("PRAGMA wal_checkpoint(RESTART)")
 
     def _check_format(self) -> None:
         """Tell a new file from ours; refuse anything else, before changing the file."""
@@ -530,7 +600,9 @@ def open_replica(
 ) -> tuple[Replica, SqliteStorage]:
     """Open the file at `path` for `config.node_id` and return a replica restored from it.
 
-    The options are those of `SqliteStorage`; the caller closes the storage when done.
+    The run is begun (`SqliteStorage.begin_run`): the replica writes as the origin of the
+    file's epoch. The options are those of `SqliteStorage`; the caller closes the storage
+    (which ends the run) when done.
     """
     storage = SqliteStorage(
         path,
@@ -540,7 +612,9 @@ def open_replica(
         timeout=timeout,
     )
     try:
-        replica = Replica(replace(config, incarnation=storage.next_incarnation() % 2**30))
+        origin = origin_of(config.node_id, storage.begin_run())
+        incarnation = storage.next_incarnation() % 2**30
+        replica = Replica(replace(config, incarnation=incarnation, origin=origin))
         storage.load_into(replica)
     except BaseException:
         storage.close()
