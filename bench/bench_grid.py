@@ -6,12 +6,18 @@ range, log-odds occupancy, so cells take graded values 2..98 as in a probabilist
 -1 where unseen). It updates the map 2 times a second; a `GridPublisher` (2 Hz cap, on a
 virtual clock) publishes the tiles that changed into an in-memory topic, which records them.
 
-Figures (both codecs measured in this run, on the same changed tiles):
+Figures (all codecs measured in this run, on the same changed tiles; ``codec`` is the one we
+publish, the default of `wmds.services.tilecodec`: ``zstd1d``, zstd level 1 with the shipped
+dictionary, unless the dictionary cannot be loaded):
 - ``tile_bytes_ratio_vs_zlib6``: bytes of the tile records we publish (key + msgpack of the
-  value, codec zstd1) over the same records with their data compressed by zlib level 6;
+  value, default codec) over the same records with their data compressed by zlib level 6;
 - ``tile_data_ratio_vs_zlib6``: the same for the compressed ``data`` field alone;
-- ``encode_cpu_ratio_vs_zlib6``: CPU time of encoding those tiles with zstd1 over zlib6
-  (same wrapper, `wmds.services.tilecodec.encode_tile`; best of several rounds);
+- ``encode_cpu_ratio_vs_zlib6``: CPU time of encoding those tiles with the default codec over
+  zlib6 (same wrapper, `wmds.services.tilecodec.encode_tile`, which for ``zstd1d`` compresses
+  with the dictionary on every tile; best of several rounds, interleaved);
+- ``*_zstd1_vs_zlib6``: the same ratios for plain zstd level 1 (no dictionary), for comparison;
+- ``dictionary_setup_ms``: CPU once per process and thread to read, check and digest the
+  dictionary (not in the per-tile figures);
 - ``bytes_per_s_streaming``: tile record bytes per second of exploration at 2 updates/s;
 - ``trinary``: the same figures when the map is thresholded to 0 / 100 / -1 (as ROS map
   servers publish it) instead of graded;
@@ -43,8 +49,9 @@ import numpy as np
 import numpy.typing as npt
 
 from wmds.core.ids import Value
+from wmds.services import tilecodec
 from wmds.services.grid import GridMeta, GridPublisher, OccupancyGrid
-from wmds.services.tilecodec import ZLIB6, ZSTD1, encode_tile, zstd_available
+from wmds.services.tilecodec import ZLIB6, ZSTD1, default_codec, encode_tile, zstd_available
 
 SIZE = 400  # cells a side
 RESOLUTION = 0.05  # m per cell
@@ -222,7 +229,8 @@ def explore(seed: int, quick: bool, trinary: bool = False) -> dict[str, Any]:
         path = path[: max(60, len(path) // 2)]
     meta = GridMeta(RESOLUTION, SIZE, SIZE, origin_x=-10.0, origin_y=-10.0)
     topic, clock = RecordingTopic(), VirtualClock()
-    publisher = GridPublisher(topic, max_rate_hz=RATE_HZ, codec=ZSTD1, clock=clock)
+    codec = default_codec()
+    publisher = GridPublisher(topic, max_rate_hz=RATE_HZ, codec=codec, clock=clock)
     tiles: list[tuple[str, Value, npt.NDArray[np.int8]]] = []
     started = time.perf_counter()
     for x, y in path:
@@ -242,14 +250,18 @@ def explore(seed: int, quick: bool, trinary: bool = False) -> dict[str, Any]:
     )
     ours = sum(record_bytes(key, value) for key, value in topic.writes)
     theirs = sum(record_bytes(key, value) for key, value in _with_codec(topic.writes, ZLIB6))
+    plain = sum(record_bytes(key, value) for key, value in _with_codec(topic.writes, ZSTD1))
     data_ours = sum(len(value["data"]) for _, value, _ in tiles)
     data_theirs = sum(len(encode_tile(cells, ZLIB6)) for _, _, cells in tiles)
+    data_plain = sum(len(encode_tile(cells, ZSTD1)) for _, _, cells in tiles)
     final = OccupancyGrid(meta, mapper.cells(trinary))
     final_tiles = [final.tile(tx, ty) for tx, ty in meta.tile_indices()]
-    final_ours = sum(len(encode_tile(t, ZSTD1)) for t in final_tiles)
+    final_ours = sum(len(encode_tile(t, codec)) for t in final_tiles)
     final_theirs = sum(len(encode_tile(t, ZLIB6)) for t in final_tiles)
-    cpu = cpu_ratio([cells for _, _, cells in tiles], rounds=5 if quick else 9)
+    final_plain = sum(len(encode_tile(t, ZSTD1)) for t in final_tiles)
+    cpu = cpu_ratio([cells for _, _, cells in tiles], codec, rounds=5 if quick else 9)
     return {
+        "codec": codec,
         "updates": len(path),
         "seconds": seconds,
         "tile_records": len(tiles),
@@ -259,9 +271,12 @@ def explore(seed: int, quick: bool, trinary: bool = False) -> dict[str, Any]:
         "record_bytes_zlib6": theirs,
         "tile_bytes_ratio_vs_zlib6": round(ours / theirs, 4),
         "tile_data_ratio_vs_zlib6": round(data_ours / data_theirs, 4),
+        "tile_bytes_ratio_zstd1_vs_zlib6": round(plain / theirs, 4),
+        "tile_data_ratio_zstd1_vs_zlib6": round(data_plain / data_theirs, 4),
         "final_map_bytes": final_ours,
         "final_map_bytes_zlib6": final_theirs,
         "final_map_ratio_vs_zlib6": round(final_ours / final_theirs, 4),
+        "final_map_ratio_zstd1_vs_zlib6": round(final_plain / final_theirs, 4),
         "bytes_per_s_streaming": round(ours / seconds, 1),
         **cpu,
         "batches": topic.batches,
@@ -285,24 +300,42 @@ def _decode_ours(value: Value) -> npt.NDArray[np.int8]:
     return decode_tile(value["codec"], value["data"], value["rows"], value["cols"])
 
 
-def cpu_ratio(tiles: list[npt.NDArray[np.int8]], rounds: int) -> dict[str, Any]:
-    """Best-of-`rounds` CPU seconds to encode `tiles` with each codec, interleaved."""
-    best = {ZSTD1: math.inf, ZLIB6: math.inf}
+def cpu_ratio(tiles: list[npt.NDArray[np.int8]], codec: str, rounds: int) -> dict[str, Any]:
+    """Best-of-`rounds` CPU seconds to encode `tiles` with `codec`, plain zstd1 and zlib6,
+    interleaved (the codec objects, dictionary included, are built before the first round)."""
+    codecs = list(dict.fromkeys((ZLIB6, codec, ZSTD1)))
+    for name in codecs:
+        encode_tile(tiles[0], name)
+    best = dict.fromkeys(codecs, math.inf)
     gc.disable()
     try:
         for _ in range(rounds):
-            for codec in (ZLIB6, ZSTD1):
+            for name in codecs:
                 started = time.process_time()
                 for tile in tiles:
-                    encode_tile(tile, codec)
-                best[codec] = min(best[codec], time.process_time() - started)
+                    encode_tile(tile, name)
+                best[name] = min(best[name], time.process_time() - started)
     finally:
         gc.enable()
     return {
-        "encode_us_per_tile_zstd1": round(best[ZSTD1] / len(tiles) * 1e6, 2),
-        "encode_us_per_tile_zlib6": round(best[ZLIB6] / len(tiles) * 1e6, 2),
-        "encode_cpu_ratio_vs_zlib6": round(best[ZSTD1] / best[ZLIB6], 4),
+        **{f"encode_us_per_tile_{n}": round(best[n] / len(tiles) * 1e6, 2) for n in codecs},
+        "encode_cpu_ratio_vs_zlib6": round(best[codec] / best[ZLIB6], 4),
+        "encode_cpu_ratio_zstd1_vs_zlib6": round(best[ZSTD1] / best[ZLIB6], 4),
     }
+
+
+def dictionary_setup_ms() -> float | None:
+    """CPU ms to read, check and digest the shipped dictionary once (None: not available)."""
+    import zstandard
+
+    started = time.process_time()
+    raw = tilecodec._load_dictionary()
+    if raw is None:
+        return None
+    zdict = zstandard.ZstdCompressionDict(raw)
+    zdict.precompute_compress(level=1)
+    zstandard.ZstdCompressor(level=1, dict_data=zdict).compress(b"x")
+    return round((time.process_time() - started) * 1e3, 3)
 
 
 async def live_bytes(batches: list[list[tuple[str, Value]]], seconds: float) -> float | None:
@@ -350,8 +383,12 @@ def main() -> None:
             "encode_cpu_ratio_vs_zlib6",
             "bytes_per_s_streaming",
             "final_map_ratio_vs_zlib6",
+            "tile_bytes_ratio_zstd1_vs_zlib6",
+            "tile_data_ratio_zstd1_vs_zlib6",
+            "encode_cpu_ratio_zstd1_vs_zlib6",
         )
     }
+    result["dictionary_setup_ms"] = dictionary_setup_ms()
     wire: float | None = None
     if not args.no_live:
         try:

@@ -2,20 +2,36 @@
 
 A tile is a 2-D int8 (or uint8) numpy array, stored as its row-major bytes, compressed:
 
-- ``"zstd1"``: Zstandard level 1 (the default; measured in bench/bench_grid.py at zlib-6 size
-  for a fraction of its CPU);
+- ``"zstd1d"``: Zstandard level 1 with the dictionary shipped with the code
+  (``tile_dict.zstd`` next to this module, 2 KB, trained by bench/train_tile_dict.py on the
+  tiles the robot simulator's mapper publishes). The default: a changed 64x64 tile compresses
+  to a few hundred bytes, where a plain frame pays its entropy tables and cold start; the
+  dictionary carries both. Measured: 0.99x zlib-6 size on the simulator's tiles (plain zstd 1:
+  1.12x); in bench/bench_grid.py 1.07x on the thresholded map (plain: 1.24x) but still 1.10x
+  on the graded one (plain: 1.10x), whose values the dictionary's tables fit less well; about
+  0.15x zlib-6 CPU (plain: 0.23x).
+  Frames declare their content size but not the dictionary ID: the codec name pins the
+  dictionary, whose SHA-256 is checked when it is loaded. A new dictionary needs a new codec
+  name (tiles stored with this one must keep decoding);
+- ``"zstd1"``: Zstandard level 1 without a dictionary, the default when the dictionary file is
+  missing or does not match (logged once), and the default of earlier versions;
 - ``"zlib6"``: zlib level 6, the fallback when the `zstandard` package cannot be imported.
 
-`decode_tile` accepts both, checks the decoded size against the tile's ``rows`` x ``cols``
+`decode_tile` accepts all three, checks the decoded size against the tile's ``rows`` x ``cols``
 before inflating anything (a zstd frame must declare its content size; zlib output is capped),
 and raises `TileCodecError` with a readable reason for any bad input. Codec objects are kept
-per thread (zstandard compressors must not be shared by concurrent threads).
+per thread (zstandard compressors must not be shared by concurrent threads); the dictionary
+file is read once, on first use.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import logging
 import threading
 import zlib
+from importlib import resources
 from types import ModuleType
 from typing import Any, Final
 
@@ -29,11 +45,19 @@ try:  # the fallback codec keeps the grid working where zstandard is not install
 except ImportError:  # pragma: no cover - depends on the environment
     _zstd = None
 
+ZSTD1D: Final = "zstd1d"
 ZSTD1: Final = "zstd1"
 ZLIB6: Final = "zlib6"
-CODECS: Final = (ZSTD1, ZLIB6)
+CODECS: Final = (ZSTD1D, ZSTD1, ZLIB6)
 TILE_CELLS_MAX: Final = 1 << 22  # cells of one tile (2048 x 2048): refuse anything larger
 
+# The dictionary of "zstd1d" (bench/train_tile_dict.py writes it): its file, ID and SHA-256.
+TILE_DICT_FILE: Final = "tile_dict.zstd"
+TILE_DICT_ID: Final = 0x9D1E
+TILE_DICT_SHA256: Final = "cadb0f54f14b5576e0cc71cd277c3ed8a2c04858b185bbe41dfce5bccb876adc"
+TILE_DICT_BYTES_MAX: Final = 16 * 1024
+
+log = logging.getLogger(__name__)
 _local = threading.local()
 
 
@@ -45,9 +69,47 @@ def zstd_available() -> bool:
     return _zstd is not None
 
 
+def dictionary_available() -> bool:
+    """True when ``"zstd1d"`` can be used: zstandard imports and the shipped dictionary loads."""
+    return _zstd is not None and _dictionary() is not None
+
+
 def default_codec() -> str:
-    """``"zstd1"`` when zstandard can be imported, else ``"zlib6"``."""
-    return ZSTD1 if _zstd is not None else ZLIB6
+    """``"zstd1d"`` when zstandard imports and the shipped dictionary loads, else ``"zstd1"``
+    (zstandard without the dictionary), else ``"zlib6"``."""
+    if _zstd is None:
+        return ZLIB6
+    return ZSTD1D if _dictionary() is not None else ZSTD1
+
+
+def _load_dictionary() -> bytes | None:
+    """The bytes of the shipped dictionary, None (logged) if missing or not the expected one."""
+    if _zstd is None:
+        return None
+    try:
+        data = resources.files(__package__ or "wmds.services").joinpath(TILE_DICT_FILE)
+        raw = data.read_bytes()
+    except (OSError, ValueError) as exc:
+        log.warning("tile dictionary %s cannot be read (%s): using %s", TILE_DICT_FILE, exc, ZSTD1)
+        return None
+    if len(raw) > TILE_DICT_BYTES_MAX or hashlib.sha256(raw).hexdigest() != TILE_DICT_SHA256:
+        log.warning("tile dictionary %s is not the expected one: using %s", TILE_DICT_FILE, ZSTD1)
+        return None
+    try:
+        dict_id = _zstd.ZstdCompressionDict(raw).dict_id()
+    except _zstd.ZstdError as exc:  # pragma: no cover - the hash matched a valid dictionary
+        log.warning("tile dictionary %s is corrupt (%s): using %s", TILE_DICT_FILE, exc, ZSTD1)
+        return None
+    if dict_id != TILE_DICT_ID:  # pragma: no cover - the hash matched the expected dictionary
+        log.warning("tile dictionary %s has ID %d: using %s", TILE_DICT_FILE, dict_id, ZSTD1)
+        return None
+    return raw
+
+
+@functools.cache
+def _dictionary() -> bytes | None:
+    """The shipped dictionary, loaded once (None: unavailable, ``"zstd1d"`` is not used)."""
+    return _load_dictionary()
 
 
 Tile = npt.NDArray[np.int8] | npt.NDArray[np.uint8]
@@ -63,6 +125,8 @@ def encode_tile(tile: Tile, codec: str | None = None) -> bytes:
     if tile.size == 0 or tile.size > TILE_CELLS_MAX:
         raise TileCodecError(f"a tile must hold 1 to {TILE_CELLS_MAX} cells, not {tile.size}")
     raw = tile.tobytes(order="C")
+    if codec == ZSTD1D:
+        return _zstd_dict_compressor().compress(raw)
     if codec == ZSTD1:
         return _zstd_compressor().compress(raw)
     if codec == ZLIB6:
@@ -88,8 +152,10 @@ def decode_tile(
     if cells > TILE_CELLS_MAX:
         raise TileCodecError(f"a tile of {rows} x {cols} cells is over {TILE_CELLS_MAX} cells")
     payload = bytes(data)
-    if codec == ZSTD1:
-        raw = _zstd_decode(payload, cells)
+    if codec == ZSTD1D:
+        raw = _zstd_decode(payload, cells, ZSTD1D)
+    elif codec == ZSTD1:
+        raw = _zstd_decode(payload, cells, ZSTD1)
     elif codec == ZLIB6:
         raw = _zlib_decode(payload, cells)
     else:
@@ -99,9 +165,12 @@ def decode_tile(
     return np.frombuffer(raw, dtype=dtype).reshape(rows, cols).copy()
 
 
-def _zstd_decode(payload: bytes, cells: int) -> bytes:
+def _zstd_decode(payload: bytes, cells: int, codec: str) -> bytes:
     if _zstd is None:
-        raise TileCodecError("tile codec 'zstd1' needs the zstandard package, not installed here")
+        raise TileCodecError(
+            f"tile codec {codec!r} needs the zstandard package, not installed here"
+        )
+    decompressor = _zstd_dict_decompressor() if codec == ZSTD1D else _zstd_decompressor()
     try:
         size = _zstd.frame_content_size(payload)
     except _zstd.ZstdError as exc:
@@ -109,7 +178,7 @@ def _zstd_decode(payload: bytes, cells: int) -> bytes:
     if size != cells:  # -1: size not declared; either way nothing is inflated
         raise TileCodecError(f"zstd tile declares {size} bytes, expected {cells}")
     try:
-        return _zstd_decompressor().decompress(payload, max_output_size=cells)
+        return decompressor.decompress(payload, max_output_size=cells)
     except _zstd.ZstdError as exc:
         raise TileCodecError(f"corrupt zstd tile data: {exc}") from None
 
@@ -140,4 +209,39 @@ def _zstd_decompressor() -> Any:
     if decompressor is None:
         assert _zstd is not None
         decompressor = _local.decompressor = _zstd.ZstdDecompressor()
+    return decompressor
+
+
+def _thread_dictionary() -> Any:
+    """This thread's `ZstdCompressionDict` of the shipped dictionary (TileCodecError if none)."""
+    zdict = getattr(_local, "dictionary", None)
+    if zdict is None:
+        raw = _dictionary()
+        if _zstd is None or raw is None:
+            raise TileCodecError(
+                f"tile codec {ZSTD1D!r} needs the dictionary {TILE_DICT_FILE}, not loaded here"
+            )
+        zdict = _local.dictionary = _zstd.ZstdCompressionDict(raw)
+    return zdict
+
+
+def _zstd_dict_compressor() -> Any:
+    compressor = getattr(_local, "dict_compressor", None)
+    if compressor is None:
+        zdict = _thread_dictionary()  # TileCodecError without zstandard or the dictionary
+        assert _zstd is not None
+        zdict.precompute_compress(level=1)
+        compressor = _local.dict_compressor = _zstd.ZstdCompressor(
+            level=1, dict_data=zdict, write_content_size=True, write_dict_id=False
+        )
+    return compressor
+
+
+def _zstd_dict_decompressor() -> Any:
+    decompressor = getattr(_local, "dict_decompressor", None)
+    if decompressor is None:
+        zdict = _thread_dictionary()
+        assert _zstd is not None
+        decompressor = _zstd.ZstdDecompressor(dict_data=zdict)
+        _local.dict_decompressor = decompressor
     return decompressor
