@@ -6,6 +6,7 @@ import asyncio
 import hashlib
 import os
 import socket
+import time
 from pathlib import Path
 
 import msgpack
@@ -514,3 +515,15 @@ async def test_plain_sealer_and_config_defaults(tmp_path: Path, net: Net) -> Non
         assert node.replica.config.send_budget == 250_000
         assert node.replica.config.address == node.unicast_address
     assert not node.started
+
+
+async def test_a_stopping_node_is_forgotten_by_its_peers_at_once(make_node: MakeNode) -> None:
+    a = await make_node("alpha")
+    b = await make_node("bravo")
+    await eventually(lambda: a.peers() and b.peers(), what="discovery")
+    a.topic("pois").put("/last", {"v": 1})
+    started = time.monotonic()
+    await a.stop()
+    await eventually(lambda: not b.peers(), timeout=1.0, what="b forgetting a")
+    assert time.monotonic() - started < 1.0  # not the 4 beacon intervals of a silent peer
+    assert holds(b, "pois", "/last", {"v": 1})  # the last write went out before the leave

@@ -38,7 +38,7 @@ from wmds.core.codec import (
 from wmds.core.dot import Dot
 from wmds.core.errors import DecodeError
 from wmds.core.knowledge import Knowledge
-from wmds.core.messages import Beacon, End, Fragment, Nack, Records, Request, TopicDigest
+from wmds.core.messages import Beacon, End, Fragment, Leave, Nack, Records, Request, TopicDigest
 from wmds.core.record import Record
 from wmds.core.vclock import VersionVector
 
@@ -170,6 +170,14 @@ def test_nack_round_trip(nack):
     data = encode(nack)
     assert decode(data, len(data)) == nack
     assert peek_type(data) == "nack"
+
+
+def test_leave_round_trip_and_bad_length():
+    data = encode(Leave("a-1f2e3d"))
+    assert decode(data, len(data)) == Leave("a-1f2e3d")
+    assert peek_type(data) == "leave"
+    with pytest.raises(DecodeError, match="leave length"):
+        decode(msgpack.packb([1, 8, "a", "extra"]), BIG)
 
 
 def test_nack_missing_is_sorted_and_deduplicated():
@@ -377,7 +385,7 @@ def test_unsupported_version(envelope):
     assert reason_of(packb(envelope)) == "version"
 
 
-@pytest.mark.parametrize("kind", [0, 8, 99, -1, "beacon", None])
+@pytest.mark.parametrize("kind", [0, 9, 99, -1, "beacon", None])
 def test_unknown_type(kind):
     assert reason_of(packb([VERSION, kind, "a"])) == "type"
 

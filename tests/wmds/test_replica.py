@@ -28,11 +28,12 @@ from wmds.core.codec import (
     encode_busy,
     encode_end,
     encode_fragment,
+    encode_leave,
     encode_nack,
     encode_request,
     peek_type,
 )
-from wmds.core.messages import Beacon, Busy, End, Fragment, Nack, Records, Request
+from wmds.core.messages import Beacon, Busy, End, Fragment, Leave, Nack, Records, Request
 from wmds.testing import LinkProfile, SimNetwork
 
 T = "objects"
@@ -349,6 +350,7 @@ def test_truncated_and_corrupted_real_datagrams_never_raise() -> None:
         encode_fragment(Fragment("a", 9, 1, 3, b"chunk-of-a-message")),
         encode_nack(Nack("a", 9, (0, 2, 3))),
         encode_busy(Busy("a", T, 5, 1500)),
+        encode_leave(Leave("a")),
     ]
     assert {peek_type(d) for d in samples} >= set(TYPE_NAMES.values())
     rng = random.Random(9)
@@ -474,3 +476,33 @@ def test_live_updates_from_a_peer_do_not_make_us_look_behind_it() -> None:
     assert len(b.keys(T)) == 5
     peer = next(p for p in b.peers() if p.node_id == "a")
     assert b.sync_state(peer, T) == (True, 0)  # a's beacon predates its writes
+
+
+def test_a_leaving_peer_is_forgotten_at_once_and_known_again_by_its_next_beacon() -> None:
+    net, (a, b, c) = team("a", "b", "c")
+    assert net.run_until_true(lambda: len(a.peers()) == 2 and len(b.peers()) == 2, 10.0)
+    net.events["b"].clear()
+    a.leave()
+    net.kick("a")
+    net.run_for(0.05)  # a few link delays, far less than a beacon interval
+    assert [p.node_id for p in b.peers()] == ["c"] and [p.node_id for p in c.peers()] == ["b"]
+    assert any(isinstance(e, PeerLost) and e.node_id == "a" for e in net.events["b"])
+    assert net.run_until_true(lambda: len(b.peers()) == 2, 5.0)  # a did not stop: it beacons
+
+
+def test_a_leave_ends_a_catch_up_request_to_the_leaver() -> None:
+    net, (a, b) = team("a", "b", send_budget=50_000, send_burst=12_000)
+    net.run_for(2.0)
+    net.isolate("b")
+    for i in range(2000):
+        a.put(T, f"/k/{i}", {"pad": "x" * 100}, net.now)
+    net.run_for(1.0)
+    net.heal()
+    assert net.run_until_true(lambda: bool(b._outstanding), 5.0, 0.01)  # paced: seconds long
+    net.events["b"].clear()
+    a.leave()
+    net.kick("a")
+    net.run_for(0.05)
+    finished = [e for e in net.events["b"] if isinstance(e, SyncFinished)]
+    assert [(e.peer, e.complete) for e in finished] == [("a", False)]
+    assert not b._outstanding and b.peers() == []

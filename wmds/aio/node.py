@@ -204,7 +204,8 @@ class Node:
             )
 
     async def stop(self) -> None:
-        """Leave: close the sockets, cancel the timer, save, close the file (idempotent).
+        """Leave: say so to the team, close the sockets, cancel the timer, save, close the
+        file (idempotent).
 
         Local writes of the last few milliseconds, still waiting for their batch to be
         multicast, are given that long to go out first.
@@ -221,6 +222,9 @@ class Node:
             linger = self._last_write + 2 * replica.config.batch_delay - self._now()
             if linger > 0:
                 await asyncio.sleep(min(linger, 0.1))
+            if not self._save_failing:  # (while saves fail nothing is sent)
+                replica.leave()  # after the writes' batch: peers forget us now, not in 4 beacons
+                self._send(replica, self._now())
         finally:
             self._close()
 

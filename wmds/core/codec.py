@@ -22,6 +22,7 @@ from wmds.core.messages import (
     Busy,
     End,
     Fragment,
+    Leave,
     Message,
     Nack,
     Records,
@@ -40,6 +41,7 @@ T_END = 4
 T_FRAGMENT = 5
 T_NACK = 6
 T_BUSY = 7
+T_LEAVE = 8
 
 TYPE_NAMES = {
     T_BEACON: "beacon",
@@ -49,6 +51,7 @@ TYPE_NAMES = {
     T_FRAGMENT: "fragment",
     T_NACK: "nack",
     T_BUSY: "busy",
+    T_LEAVE: "leave",
 }
 
 MAX_COUNTER = 2**63 - 1
@@ -162,6 +165,10 @@ def encode_busy(busy: Busy) -> bytes:
     return packb([VERSION, T_BUSY, busy.sender, busy.topic, busy.req_id, busy.retry_ms])
 
 
+def encode_leave(leave: Leave) -> bytes:
+    return packb([VERSION, T_LEAVE, leave.sender])
+
+
 def encode_nack(nack: Nack) -> bytes:
     runs = to_runs(sorted(set(nack.missing)))
     return packb([VERSION, T_NACK, nack.sender, nack.msg_id, runs])
@@ -261,6 +268,8 @@ def encode(message: Message, max_size: int = 1 << 30) -> bytes:
         return encode_nack(message)
     if isinstance(message, Busy):
         return encode_busy(message)
+    if isinstance(message, Leave):
+        return encode_leave(message)
     encoded = encode_records(
         message.sender, message.topic, message.req_id, message.seq, message.records, max_size
     )
@@ -326,6 +335,9 @@ def decode(data: bytes, max_size: int) -> Message:
         if kind == T_BUSY:
             _expect(len(obj) == 6, "busy length")
             return Busy(sender, check_topic(obj[3]), _uint(obj[4]), _uint(obj[5], 3_600_000))
+        if kind == T_LEAVE:
+            _expect(len(obj) == 3, "leave length")
+            return Leave(sender)
     except ValidationError as exc:
         raise DecodeError("invalid", str(exc)) from None
     except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:

@@ -88,4 +88,11 @@ class Busy:
     retry_ms: int  # do not ask this responder again before this many milliseconds
 
 
-Message = Beacon | Records | Request | End | Fragment | Nack | Busy
+@dataclass(frozen=True, slots=True)
+class Leave:
+    """The sender is stopping: forget it now rather than after its beacons stop coming."""
+
+    sender: str
+
+
+Message = Beacon | Records | Request | End | Fragment | Nack | Busy | Leave

@@ -70,6 +70,10 @@ class PeerTable:
             peer.topics[digest.topic] = digest
         return peer, new
 
+    def forget(self, node_id: str) -> bool:
+        """Drop a peer (it said it leaves); True if it was known."""
+        return self._peers.pop(node_id, None) is not None
+
     def heard(self, node_id: str, now: float) -> None:
         peer = self._peers.get(node_id)
         if peer is not None:

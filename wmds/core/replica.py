@@ -18,6 +18,7 @@ from wmds.core.codec import (
     encode_beacon,
     encode_busy,
     encode_end,
+    encode_leave,
     encode_records,
     encode_request,
     packb,
@@ -43,6 +44,7 @@ from wmds.core.messages import (
     Busy,
     End,
     Fragment,
+    Leave,
     Message,
     Nack,
     Records,
@@ -261,6 +263,13 @@ class Replica:
             times.append(self._bucket.ready_at(len(head.data)))
         return min(times)
 
+    def leave(self) -> None:
+        """Say goodbye: a Leave multicast goes out with the next `datagrams_to_send`, so peers
+        forget this node at once instead of after `peer_timeout_beacons` silent intervals.
+        Call it when stopping, after the last writes; the replica keeps working if it is not
+        stopped after all (its next beacon makes it known again)."""
+        self._urgent.append((encode_leave(Leave(self.node_id)), None))
+
     def handle_timer(self, now: float) -> None:
         if not self._started:
             self._started = True
@@ -339,6 +348,8 @@ class Replica:
             self._on_fragment(message, addr, now)
         elif isinstance(message, Busy):
             self._on_busy(message, now)
+        elif isinstance(message, Leave):
+            self._on_leave(message, now)
         else:
             self._on_nack(message, addr, now)
 
@@ -429,6 +440,22 @@ class Replica:
         del self._outstanding[busy.topic]
         self._last_request.pop(busy.topic, None)
         self._events.append(SyncFinished(busy.topic, busy.sender, 0, False))
+
+    def _on_leave(self, leave: Leave, now: float) -> None:
+        """Forget the peer at once; a request to it is ended (the next beacon of another
+        peer that knows more asks again)."""
+        if not self._peers.forget(leave.sender):
+            return
+        self._busy_until.pop(leave.sender, None)
+        for topic, (_, peer, _) in list(self._scheduled.items()):
+            if peer == leave.sender:
+                del self._scheduled[topic]
+        for topic, pending in list(self._outstanding.items()):
+            if pending.peer == leave.sender:
+                del self._outstanding[topic]
+                self._last_request.pop(topic, None)
+                self._events.append(SyncFinished(topic, leave.sender, pending.records, False))
+        self._events.append(PeerLost(leave.sender))
 
     def _check_answer(self, topic: str) -> None:
         """Once every batch of an answer is in, learn the responder's knowledge.
