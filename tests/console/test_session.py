@@ -287,9 +287,13 @@ async def test_changes_yields_the_right_notices(team: Team) -> None:
     assert view is not None and (view.width, view.height, view.resolution) == (40, 30, 0.1)
     assert not view.grid.flags.writeable
 
+    # the peer leaves: the node view changes (once the session's poll has seen it come)
+    await eventually(lambda: len(team.analyst_node.peers()) == 1, what="the commander's beacon")
+    await asyncio.sleep(0.3)  # three polls of the session
     peers_feed = team.analyst.changes()
-    await team.commander_node.stop()  # the peer goes quiet: the node view changes
-    assert isinstance(await next_of(peers_feed, NodesChanged, timeout=8.0), NodesChanged)
+    await team.commander_node.stop()
+    assert isinstance(await next_of(peers_feed, NodesChanged, timeout=2.0), NodesChanged)
+    assert team.analyst_node.peers() == []  # it said it leaves: not after 4 silent beacons
     feed.close()
     peers_feed.close()
 
