@@ -527,3 +527,15 @@ async def test_a_stopping_node_is_forgotten_by_its_peers_at_once(make_node: Make
     await eventually(lambda: not b.peers(), timeout=1.0, what="b forgetting a")
     assert time.monotonic() - started < 1.0  # not the 4 beacon intervals of a silent peer
     assert holds(b, "pois", "/last", {"v": 1})  # the last write went out before the leave
+
+
+async def test_a_new_subscription_asks_at_once_not_at_the_next_beacon(make_node: MakeNode) -> None:
+    slow = {"beacon_interval": 3.0}
+    a = await make_node("alpha", **slow)
+    b = await make_node("bravo", topics=frozenset({"pois"}), **slow)
+    a.topic("tiles").put("/t", {"v": 1})
+    await eventually(lambda: a.peers() and b.peers(), what="the first beacons")
+    started = time.monotonic()
+    b.subscribe("tiles")
+    await eventually(lambda: holds(b, "tiles", "/t", {"v": 1}), timeout=1.0, what="the catch-up")
+    assert time.monotonic() - started < 1.0  # the next beacons are about 3 s away

@@ -506,3 +506,22 @@ def test_a_leave_ends_a_catch_up_request_to_the_leaver() -> None:
     finished = [e for e in net.events["b"] if isinstance(e, SyncFinished)]
     assert [(e.peer, e.complete) for e in finished] == [("a", False)]
     assert not b._outstanding and b.peers() == []
+
+
+def test_a_new_subscription_catches_up_from_the_last_beacons_not_the_next() -> None:
+    net = SimNetwork(seed=4, link=LinkProfile(delay=0.002))
+    a = replica("a", topics=frozenset({T, "extra"}), beacon_interval=5.0)
+    b = replica("b", beacon_interval=5.0)
+    for r in (a, b):
+        net.add(r)
+    a.put("extra", "/e", {"v": 1}, 0.0)
+    assert net.run_until_true(lambda: bool(b.peers()) and bool(a.peers()), 12.0)
+    assert "extra" in b.peers()[0].topics and "extra" not in b.topics
+    b.subscribe("extra")
+    assert b.catch_up("extra", net.now)
+    net.kick("b")
+    started = net.now
+    assert net.run_until_true(lambda: b.get("extra", "/e") is not None, 5.0, 0.01)
+    assert net.now - started < 0.5  # request_jitter (0.2 s) and a few link delays
+    assert not b.catch_up("extra", net.now)  # nothing more to ask: a's digest is ours now
+    assert not b.catch_up("unknown", net.now)

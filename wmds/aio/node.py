@@ -364,7 +364,9 @@ class Node:
             storage.load_topic(replica, topic)
         else:
             replica.subscribe(topic)
-        self._pump(self._now(), local=True, strict=True)
+        now = self._now()
+        replica.catch_up(topic, now)  # from peers' last beacons, not the next ones
+        self._pump(now, local=True, strict=True)
 
     def unsubscribe(self, topic: str) -> None:
         """Stop storing and relaying `topic`; its local data is dropped."""

@@ -196,6 +196,30 @@ class Replica:
             self._stores[topic] = self._new_store(topic)
             self._events.append(TopicSubscribed(topic))
 
+    def catch_up(self, topic: str, now: float) -> bool:
+        """Ask soon (after `request_jitter`) for what `topic` lacks, from the peer whose last
+        beacon announced the most of it: right after subscribing, without waiting for the
+        next beacons. False when no peer announced anything we do not hold."""
+        store = self._stores.get(topic)
+        if store is None:
+            return False
+        hash_ = store.knowledge.digest()[1]
+        best: tuple[int, PeerInfo] | None = None
+        for peer in self._peers:
+            digest = peer.topics.get(topic)
+            if digest is None or digest.hash == hash_:
+                continue
+            if self._busy_until.get(peer.node_id, 0.0) > now:
+                continue
+            if best is None or digest.count > best[0]:
+                best = (digest.count, peer)
+        if best is None:
+            return False
+        peer = best[1]
+        when = now + self._rng.uniform(0, self.config.request_jitter)
+        self._schedule_request(topic, peer.node_id, peer.address, when)
+        return True
+
     def unsubscribe(self, topic: str) -> None:
         """Stop storing and relaying `topic`; its local data is dropped."""
         store = self._stores.pop(topic, None)
