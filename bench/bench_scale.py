@@ -108,6 +108,7 @@ async def child_nodes(args: argparse.Namespace) -> int:
             nodes[writer].topic(TOPIC).put(key, {"t": stamp, "from": writer})
             stamps[key] = stamp
             seen[writer].setdefault(key, stamp)  # the writer has it at once
+        peers = [len(nodes[i].peers()) for i in indexes]  # before any process stops (Leave)
         await sleep_until(plan["end"])
         run_after, run_t1 = sent(), time.time()
         emit(
@@ -120,7 +121,7 @@ async def child_nodes(args: argparse.Namespace) -> int:
                 "run_seconds": run_t1 - idle_t1,
                 "stamps": stamps,
                 "seen": {str(i): seen[i] for i in indexes},
-                "peers": [len(nodes[i].peers()) for i in indexes],
+                "peers": peers,
                 "sealed": not nodes[indexes[0]].insecure,
             },
         )
