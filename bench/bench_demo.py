@@ -191,12 +191,18 @@ async def child_run(args: argparse.Namespace) -> int:
         bytes_task = asyncio.create_task(window.bytes_sent(actor.nodes))
         work = asyncio.create_task(actor.run(window))
         stopped = asyncio.create_task(stop.wait())
-        await asyncio.wait(
-            [stopped, asyncio.create_task(sleep_until(window.settle_end))],
-            return_when=asyncio.FIRST_COMPLETED,
-        )
-        if stop.is_set():
-            return 1
+        peers_at_end: list[int] = []
+        for until in (window.settle_end - 0.5, window.settle_end):
+            # counted half a second before the end: every process still runs (a node that
+            # stops says so, and its peers drop it at once)
+            await asyncio.wait(
+                [stopped, asyncio.create_task(sleep_until(until))],
+                return_when=asyncio.FIRST_COMPLETED,
+            )
+            if stop.is_set():
+                return 1
+            if not peers_at_end:
+                peers_at_end = [len(n.peers()) for n in actor.nodes]
         sent, seconds = (await bytes_task) if bytes_task.done() else ([], 0.0)
         work.cancel()
         guard.cancel()
@@ -208,7 +214,7 @@ async def child_run(args: argparse.Namespace) -> int:
             child=args.child,
             bytes=sent,
             seconds=seconds,
-            peers=[len(n.peers()) for n in actor.nodes],
+            peers=peers_at_end,
             sealed=all(not n.insecure for n in actor.nodes),
         )
         emit("RESULT", report)
