@@ -33,11 +33,11 @@ import os
 import random
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from live_nodes import make_node, percentile, private_group, run_parent  # noqa: E402
+from live_nodes import ChildProcess, make_node, percentile, private_group, run_parent  # noqa: E402
 
 TOPIC = "bench"
 
@@ -109,7 +109,7 @@ async def child_ours_echo(args: argparse.Namespace) -> int:
             done.set()
 
         tasks = [asyncio.create_task(echo()), asyncio.create_task(ingest())]
-        print("ready", flush=True)
+        print("READY {}", flush=True)
         await done.wait()
         await asyncio.sleep(1.0)  # let the ack go out (and be re-sent on request if lost)
         emit({"seen": len(seen), "one_way_us": one_way_us, "counters": node.counters()})
@@ -301,7 +301,7 @@ def child_zenoh_echo(args: argparse.Namespace) -> int:
             session.declare_subscriber("bench/ping", on_ping),
             session.declare_subscriber("bench/ing", on_ing),
         ]
-        print("ready", flush=True)
+        print("READY {}", flush=True)
         while not done.wait(0.1):
             if first and time.monotonic() > first[0] + args.timeout:
                 break
@@ -410,61 +410,40 @@ def child_zenoh_ping(args: argparse.Namespace) -> int:
 # -- the parent -----------------------------------------------------------------------------
 
 
-class Children:
-    """Child processes of this run; `close` terminates (then kills) whatever still runs."""
+@contextlib.contextmanager
+def children(common: list[str]) -> Iterator[Callable[..., ChildProcess]]:
+    """``spawn(role, *args)`` starts this file as ``--child role``; all are closed at exit."""
+    spawned: list[ChildProcess] = []
 
-    def __init__(self, common: list[str]) -> None:
-        self.common = common
-        self.procs: list[subprocess.Popen[str]] = []
-
-    def spawn(self, role: str, *extra: str) -> subprocess.Popen[str]:
+    def spawn(role: str, *extra: str) -> ChildProcess:
         command = [sys.executable, str(Path(__file__).resolve()), "--child", role]
-        command += [*self.common, *extra]
-        proc = subprocess.Popen(
-            command, cwd=ROOT, stdout=subprocess.PIPE, stderr=None, text=True, bufsize=1
-        )
-        self.procs.append(proc)
-        return proc
+        child = ChildProcess([*command, *common, *extra], cwd=ROOT, label=f"child {role}")
+        spawned.append(child)
+        return child
 
-    def close(self) -> None:
-        for proc in self.procs:
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in self.procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            if proc.stdout is not None:
-                proc.stdout.close()
+    try:
+        yield spawn
+    finally:
+        for child in spawned:
+            child.close()
 
 
-def wait_line(proc: subprocess.Popen[str], word: str, timeout: float) -> str:
-    """Read `proc`'s stdout until a line starting with `word` (raises after `timeout` s)."""
-    assert proc.stdout is not None
-    result: list[str] = []
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if line.startswith(word):
-                result.append(line)
-                return
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    reader.join(timeout)
-    if not result:
-        raise RuntimeError(f"child {proc.args[3]} gave no {word!r} line in {timeout:.0f} s")
-    return result[0]
-
-
-def result_of(proc: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
-    out = json.loads(wait_line(proc, "RESULT ", timeout)[len("RESULT ") :])
+def result_of(child: ChildProcess, timeout: float) -> dict[str, Any]:
+    out = child.expect("RESULT", timeout)
     if "error" in out:
-        raise RuntimeError(f"child {proc.args[3]}: {out['error']}")
+        raise RuntimeError(f"{child.label}: {out['error']}")
     return out
+
+
+def ping_pong(
+    common: list[str], side: str, net: list[str], load: list[str], timeout: float, *extra: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Run `side`'s echo and ping children ("ours" or "zenoh"); their results."""
+    with children(common) as spawn:
+        echo = spawn(f"{side}-echo", *net, *load)
+        echo.expect("READY", 20)
+        ping = spawn(f"{side}-ping", *net, *load, *extra)
+        return result_of(ping, timeout), result_of(echo, 30)
 
 
 def private_net() -> list[str]:
@@ -492,38 +471,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         load = ["--samples", str(samples), "--rate", str(rate), "--count", str(count)]
 
         log(f"ours: latency ({samples} pings at {rate:.0f}/s), then ingest of {count}")
-        kids = Children(common)
-        try:
-            net = private_net()
-            echo = kids.spawn("ours-echo", *net, *load)
-            wait_line(echo, "ready", 20)
-            ping = kids.spawn("ours-ping", *net, *load, "--batch", str(args.batch))
-            ours = result_of(ping, samples / rate + 90)
-            ours_echo = result_of(echo, 30)
-        finally:
-            kids.close()
+        timeout = samples / rate + 90
+        batch = ("--batch", str(args.batch))
+        ours, ours_echo = ping_pong(common, "ours", private_net(), load, timeout, *batch)
 
         log(f"zenoh: latency ({samples} pings at {rate:.0f}/s), then ingest of {count}")
-        kids = Children(common)
-        try:
-            zport = ["--zport", str(20000 + random.randrange(20000))]
-            echo = kids.spawn("zenoh-echo", *zport, *load)
-            wait_line(echo, "ready", 20)
-            ping = kids.spawn("zenoh-ping", *zport, *load)
-            zen = result_of(ping, samples / rate + 90)
-            zen_echo = result_of(echo, 30)
-        finally:
-            kids.close()
+        zport = ["--zport", str(20000 + random.randrange(20000))]
+        zen, zen_echo = ping_pong(common, "zenoh", zport, load, timeout)
 
         log(f"ours: 10 idle nodes in 2 processes, {idle_s:.0f} s after discovery")
-        kids = Children(common)
-        try:
+        with children(common) as spawn:
             net = private_net()
             idle = ["--total", "10", "--nodes", "5", "--duration", str(idle_s)]
-            procs = [kids.spawn("idle", *net, *idle, "--index", str(k)) for k in range(2)]
+            procs = [spawn("idle", *net, *idle, "--index", str(k)) for k in range(2)]
             idles = [result_of(proc, idle_s + 60) for proc in procs]
-        finally:
-            kids.close()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -4,6 +4,7 @@ stats, and child processes that talk in JSON lines."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import queue
 import random
@@ -103,6 +104,20 @@ class ChildProcess:
         assert self.proc.stdin is not None
         self.proc.stdin.write(json.dumps(obj) + "\n")
         self.proc.stdin.flush()
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Terminate the child if it still runs (kill it after `timeout` s); close its pipes."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        for stream in (self.proc.stdin, self.proc.stdout):
+            if stream is not None:
+                with contextlib.suppress(OSError):
+                    stream.close()
 
 
 def run_parent(

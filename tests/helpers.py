@@ -1,4 +1,5 @@
-"""Small helpers shared by test packages: waiting for a condition, killing a subprocess mid-run."""
+"""Small helpers shared by test packages: waiting for a condition, killing a subprocess mid-run,
+`ip` commands for the network-namespace tests."""
 
 from __future__ import annotations
 
@@ -70,3 +71,22 @@ def run_and_kill(
                 stream.close()
     assert proc.returncode == -signal.SIGKILL, f"{args[0]} exited {proc.returncode}"
     return lines
+
+
+IP_TIMEOUT = 15.0  # s for one `ip` command
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    """Run ``ip ARGS`` (iproute2); a failure is an AssertionError with its stderr if `check`."""
+    result = subprocess.run(
+        ["ip", *args], capture_output=True, text=True, timeout=IP_TIMEOUT, check=False
+    )
+    if check and result.returncode != 0:
+        raise AssertionError(f"ip {' '.join(args)} failed: {result.stderr.strip()}")
+    return result
+
+
+def namespaces() -> set[str]:
+    """The network namespaces that exist now."""
+    listed = ip("netns", "list", check=False).stdout
+    return {line.split()[0] for line in listed.splitlines() if line.strip()}

@@ -25,6 +25,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import FrameType
 
+from wmds.node_options import add_network_options
+
 STOP_WAIT = 5.0  # s a robot is given to stop on SIGTERM before it is killed
 ROBOTS = (("mapper", "mapper", ("--explore",)), ("surveyor", "surveyor", ()))
 
@@ -50,22 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("commander", "operator", "analyst"),
         help="the console to open here (default commander)",
     )
-    parser.add_argument(
-        "--group",
-        default="239.255.70.70",
-        metavar="ADDR",
-        help="the team's multicast group (default 239.255.70.70, as wmds run)",
-    )
-    parser.add_argument(
-        "--port", type=int, default=47070, help="the team's multicast port (default 47070)"
-    )
-    parser.add_argument(
-        "--iface",
-        default="127.0.0.1",
-        metavar="ADDR",
-        help="the address of the interface the team uses (default 127.0.0.1: this machine"
-        " only; give the radio's address to let other machines join)",
-    )
+    add_network_options(parser)  # the radio's address as --iface lets other machines join
     parser.add_argument(
         "--no-console",
         action="store_true",

@@ -26,6 +26,7 @@ from urllib.parse import quote
 
 import httpx
 
+from wmds.api.paths import API_PREFIX, item_path
 from wmds.core.errors import ValidationError, WmdsError
 from wmds.core.ids import check_key, check_prefix, check_topic, format_bytes
 from wmds.node_options import (
@@ -40,7 +41,6 @@ ENV_NODE = "WMDS_NODE"
 DEFAULT_REST = "127.0.0.1:47080"
 DEFAULT_URL = "http://127.0.0.1:47080"
 CLIENT_TIMEOUT = 10.0  # s for one request of a client command
-API = "/api/v1"
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 COMMANDS = ("run", "put", "get", "keys", "rm", "watch", "status", "keygen")
@@ -347,17 +347,6 @@ def node_url(option: str | None, env: dict[str, str] | None = None) -> str:
     )
 
 
-def item_path(topic: str, key: str) -> str:
-    """The URL path of an item; '.' and '..' segments are encoded, or clients drop them."""
-    segments = []
-    for segment in key.lstrip("/").split("/"):
-        if segment in (".", ".."):
-            segments.append(segment.replace(".", "%2E"))
-        else:
-            segments.append(quote(segment, safe="._-~:@+="))
-    return f"{API}/topics/{quote(topic, safe='')}/items/" + "/".join(segments)
-
-
 class Client:
     """A few calls to one node's REST API; every failure is a `CommandError` line."""
 
@@ -477,7 +466,7 @@ def cmd_get(args: argparse.Namespace) -> int:
 
 def cmd_keys(args: argparse.Namespace) -> int:
     with Client(node_url(args.node)) as client:
-        path = f"{API}/topics/{quote(args.topic, safe='')}/keys"
+        path = f"{API_PREFIX}/topics/{quote(args.topic, safe='')}/keys"
         keys = client.request("GET", f"{path}?prefix={quote(args.prefix, safe='/')}")["keys"]
     if args.json:
         print(_dump(keys), flush=True)
@@ -496,7 +485,8 @@ def cmd_rm(args: argparse.Namespace) -> int:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
-    path = f"{API}/topics/{quote(args.topic, safe='')}/watch?prefix={quote(args.prefix, safe='/')}"
+    topic, prefix = quote(args.topic, safe=""), quote(args.prefix, safe="/")
+    path = f"{API_PREFIX}/topics/{topic}/watch?prefix={prefix}"
     with Client(node_url(args.node)) as client:
         for event in client.stream_events(path):
             print(_dump(event), flush=True)
@@ -505,7 +495,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     with Client(node_url(args.node)) as client:
-        info = client.request("GET", f"{API}/node")
+        info = client.request("GET", f"{API_PREFIX}/node")
     if args.json:
         print(_dump(info, pretty=True), flush=True)
     else:

@@ -83,21 +83,8 @@ def rest_address(text: str) -> tuple[str, int]:
     return host, port
 
 
-def add_node_options(parser: argparse.ArgumentParser, *, rest_default: str | None) -> None:
-    """Add the node options to `parser`; `rest_default` None leaves out ``--rest``."""
-    parser.add_argument(
-        "--data",
-        metavar="DIR",
-        help=f"its data directory (node id, SQLite store, nonce counter, {NODE_FILE});"
-        f" default ${ENV_DATA_DIR}/NAME, else ~/.local/share/wmds/NAME",
-    )
-    parser.add_argument(
-        "--topics",
-        type=topic_list,
-        default=None,
-        metavar="t1,t2|all",
-        help="topics to store and relay (default: all topics seen)",
-    )
+def add_network_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--iface``, ``--group`` and ``--port``: where the team's datagrams go."""
     parser.add_argument(
         "--iface",
         default="127.0.0.1",
@@ -113,6 +100,24 @@ def add_node_options(parser: argparse.ArgumentParser, *, rest_default: str | Non
     parser.add_argument(
         "--port", type=port_number, default=47070, help="multicast port (default 47070)"
     )
+
+
+def add_node_options(parser: argparse.ArgumentParser, *, rest_default: str | None) -> None:
+    """Add the node options to `parser`; `rest_default` None leaves out ``--rest``."""
+    parser.add_argument(
+        "--data",
+        metavar="DIR",
+        help=f"its data directory (node id, SQLite store, nonce counter, {NODE_FILE});"
+        f" default ${ENV_DATA_DIR}/NAME, else ~/.local/share/wmds/NAME",
+    )
+    parser.add_argument(
+        "--topics",
+        type=topic_list,
+        default=None,
+        metavar="t1,t2|all",
+        help="topics to store and relay (default: all topics seen)",
+    )
+    add_network_options(parser)
     if rest_default is not None:
         parser.add_argument(
             "--rest",

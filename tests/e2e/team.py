@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from tests.helpers import ip, namespaces
+
 ROOT = Path(__file__).resolve().parents[2]
 UP_TIMEOUT = 30.0  # s for a process to say it is up
 CALL_TIMEOUT = 15.0  # s for one driver command
@@ -77,20 +79,6 @@ class LoopbackNet:
 
     def close(self) -> None:
         pass
-
-
-def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    result = subprocess.run(
-        ["ip", *args], capture_output=True, text=True, timeout=CALL_TIMEOUT, check=False
-    )
-    if check and result.returncode != 0:
-        raise AssertionError(f"ip {' '.join(args)} failed: {result.stderr.strip()}")
-    return result
-
-
-def namespaces() -> set[str]:
-    listed = ip("netns", "list", check=False).stdout
-    return {line.split()[0] for line in listed.splitlines() if line.strip()}
 
 
 def namespaces_unavailable() -> str | None:

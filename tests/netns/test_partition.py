@@ -35,6 +35,8 @@ from typing import Any
 
 import pytest
 
+from tests.helpers import ip, namespaces
+
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux"), reason="network namespaces are Linux only"
 )
@@ -43,20 +45,6 @@ TIMEOUT = 20.0  # s for one command, or for a node to serve
 CONVERGE = 30.0  # s for replication and for convergence after healing
 TOPIC = "team"
 DEV = "eth0"  # the host side of each veth pair, inside its host namespace
-
-
-def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    result = subprocess.run(
-        ["ip", *args], capture_output=True, text=True, timeout=TIMEOUT, check=False
-    )
-    if check and result.returncode != 0:
-        raise AssertionError(f"ip {' '.join(args)} failed: {result.stderr.strip()}")
-    return result
-
-
-def namespaces() -> set[str]:
-    listed = ip("netns", "list", check=False).stdout
-    return {line.split()[0] for line in listed.splitlines() if line.strip()}
 
 
 @dataclass

@@ -32,6 +32,7 @@ from wmds.api.models import (
     TopicsBody,
     WatchEvent,
 )
+from wmds.api.paths import API_PREFIX
 from wmds.api.values import from_json, to_json
 from wmds.core.errors import LimitError, NotSubscribedError, ValidationError, WmdsError
 from wmds.core.events import KeyChanged
@@ -46,7 +47,6 @@ from wmds.core.ids import (
 from wmds.core.record import Entry, Record
 from wmds.security.seal import INSECURE_WARNING
 
-API_PREFIX = "/api/v1"
 KEEPALIVE_S = 15.0  # seconds between two keep-alive comments of an idle watch stream
 BODY_LIMIT = 12 * 1024 * 1024  # bytes: a 4 MiB value of bytes in base64, with room to spare
 

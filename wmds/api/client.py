@@ -51,7 +51,8 @@ from urllib.parse import quote
 import httpx
 
 from wmds.aio.watch import WATCH_MAXSIZE
-from wmds.api.app import API_PREFIX, KEEPALIVE_S
+from wmds.api.app import KEEPALIVE_S
+from wmds.api.paths import API_PREFIX, item_path
 from wmds.api.values import from_json, to_json
 from wmds.core.dot import Dot
 from wmds.core.errors import NotSubscribedError, ValidationError, WmdsError
@@ -91,17 +92,6 @@ class RestNotSubscribedError(RestStoreError, NotSubscribedError):
 
 
 # -- wire format -----------------------------------------------------------------------------
-
-
-def item_path(topic: str, key: str) -> str:
-    """The URL path of an item; '.' and '..' segments are encoded, or clients drop them."""
-    segments = []
-    for segment in key.lstrip("/").split("/"):
-        if segment in (".", ".."):
-            segments.append(segment.replace(".", "%2E"))
-        else:
-            segments.append(quote(segment, safe="._-~:@+="))
-    return f"{API_PREFIX}/topics/{quote(topic, safe='')}/items/" + "/".join(segments)
 
 
 def parse_dot(text: str) -> Dot:

@@ -1,0 +1,22 @@
+"""The URL paths of the REST API, shared by the server, `RestStore` and the `wmds` command.
+
+Kept free of FastAPI and httpx (this package's ``__init__`` loads the app lazily), so the
+command-line clients start without importing the server.
+"""
+
+from __future__ import annotations
+
+from urllib.parse import quote
+
+API_PREFIX = "/api/v1"
+
+
+def item_path(topic: str, key: str) -> str:
+    """The URL path of an item; '.' and '..' segments are encoded, or clients drop them."""
+    segments = []
+    for segment in key.lstrip("/").split("/"):
+        if segment in (".", ".."):
+            segments.append(segment.replace(".", "%2E"))
+        else:
+            segments.append(quote(segment, safe="._-~:@+="))
+    return f"{API_PREFIX}/topics/{quote(topic, safe='')}/items/" + "/".join(segments)
