@@ -59,16 +59,15 @@ def convergence(size: int, seed: int, idle_seconds: float) -> dict[str, Any]:
     rng = random.Random(seed)
     for step in range(3):
         for replica in replicas:
-            history.add(
-                replica.put(
-                    POSITIONS,
-                    f"/nodes/{replica.node_id}/location",
-                    {"x": rng.random(), "y": rng.random(), "step": step},
-                    net.now,
-                )
+            history.put(
+                replica,
+                POSITIONS,
+                f"/nodes/{replica.node_id}/location",
+                {"x": rng.random(), "y": rng.random(), "step": step},
+                net.now,
             )
             key = f"/objects/{rng.randrange(max(4, size // 2))}"
-            history.add(replica.put(OBJECTS, key, {"notes": f"{replica.node_id} {step}"}, net.now))
+            history.put(replica, OBJECTS, key, {"notes": f"{replica.node_id} {step}"}, net.now)
         net.kick()
         net.run_for(2.0)
     net.heal()

@@ -97,7 +97,12 @@ def nested(depth: int, leaf: object = 1) -> dict:
 counters = st.integers(1, 20)
 dots = st.builds(Dot, small_node_ids, counters)
 dot_sets = st.frozensets(dots, max_size=25)
-version_vectors = st.dictionaries(small_node_ids, st.integers(0, 10)).map(VersionVector)
+version_vectors = st.builds(
+    VersionVector,
+    st.dictionaries(small_node_ids, st.integers(0, 10)),
+    st.frozensets(dots, max_size=4) | st.just(frozenset()),
+)
+"""Vectors, some with dots beyond their counters."""
 knowledges = dot_sets.map(Knowledge.of_dots)
 
 
@@ -141,9 +146,11 @@ def records(draw, topic: str = TOPIC, origins=None) -> Record:
     if origin in context or draw(st.booleans()):
         own = draw(st.integers(0, counter - 1))
         context[origin] = own
+    beyond = draw(st.lists(st.builds(Dot, small_node_ids | st.just(origin), counters), max_size=3))
+    beyond = [d for d in beyond if d.node != origin or d.counter < counter]
     value = draw(st.none() | flat_values | values)
     key = draw(small_keys | keys)
-    return Record(topic, key, value, Dot(origin, counter), VersionVector(context))
+    return Record(topic, key, value, Dot(origin, counter), VersionVector(context, beyond))
 
 
 def record_lists(topic: str = TOPIC, max_size: int = 10):

@@ -207,6 +207,17 @@ def test_records_round_trip_examples():
     assert decode(data, BIG) == message
 
 
+def test_a_context_without_dots_beyond_encodes_as_a_plain_map():
+    """The common case costs what it did before contexts could carry dots beyond."""
+    plain = rec("a", 9, "/z", {"x": 1}, {"a": 8, "b": 3})
+    (data,) = encode_records("s", TOPIC, 0, 0, [plain], 1200)
+    assert packb({"": 8, "b": 3}) in data
+    beyond = Record(TOPIC, "/z", {"x": 1}, Dot("a", 9), VersionVector({"b": 3}, [Dot("b", 7)]))
+    (data,) = encode_records("s", TOPIC, 0, 0, [beyond], 1200)
+    assert packb([{"b": 3}, {"b": [7, 7]}]) in data
+    assert decode(data, BIG).records == (beyond,)
+
+
 def test_empty_knowledge_round_trip():
     request = Request("a", "t", 0, Knowledge())
     assert decode(encode(request), BIG) == request
@@ -429,6 +440,13 @@ def _knowledge_runs(*entries):
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, {"c": 0}]]]],
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, {}]]]],  # empty context
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, {"": 0, "b": 0}]]]],
+        # Contexts with dots beyond their counters: [counters, {origin: runs}].
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 3, [None, {"": [3, 3]}]]]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [{"c": 2}, {"c": [3, 3]}]]]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [None, {"c": []}]]]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [None, {}]]]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [None]]]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [None, {"c": [1, 9999]}]]]]],
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", []]]],  # empty run
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1]]]],  # short record
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 2**63 - 1, None] * 2]]],

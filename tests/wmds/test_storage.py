@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from tests.helpers import run_and_kill
 from tests.wmds.strategies import small_keys, values
-from wmds.core import Dot, Knowledge, Record, Replica, ReplicaConfig
+from wmds.core import Dot, Knowledge, Record, Replica, ReplicaConfig, VersionVector
 from wmds.core.ids import origin_of
 from wmds.storage import SCHEMA_VERSION, SqliteStorage, StorageError, open_replica, persist
 from wmds.storage.rows import knowledge_from_rows, knowledge_rows, record_from_row, record_row
@@ -277,6 +277,11 @@ def test_row_encoding_round_trips() -> None:
     row = record_row(tombstone)
     assert row[4] is None
     assert record_from_row(*row) == tombstone
+    # A context read while a dot below was unknown keeps that dot beyond its counter.
+    stale = VersionVector({"a": 2}, [Dot("a", 7), Dot("c", 4)])
+    written = b.put("objects", "/k", {"v": 3}, 0, context=stale)
+    assert written.context.dots == {Dot("a", 7), Dot("c", 4)}
+    assert record_from_row(*record_row(written)) == written
     knowledge = Knowledge.of_dots([Dot("a", 1), Dot("a", 2), Dot("a", 5), Dot("a", 6), Dot("b", 9)])
     encoded = knowledge_rows(knowledge)
     assert knowledge_from_rows((o, base, blob) for o, (base, blob) in encoded.items()) == knowledge

@@ -456,3 +456,145 @@ def test_record_lookup_and_len():
     s.apply(rec("b", 1))
     assert len(s) == 2 and s.record(r.dot) is r and s.record(Dot("x", 1)) is None
     assert sorted(x.dot for x in s.records()) == [Dot("b", 1), r.dot]
+
+
+# -- writes with the context their writer read ---------------------------------------------
+
+
+def test_a_write_with_a_stale_context_keeps_what_its_writer_did_not_see():
+    """The lost update: read, someone else writes, write with the old read's context."""
+    s = store()
+    s.apply(rec("a", 1))
+    read = s.get("/k")
+    assert read is not None and read.context == VersionVector({"a": 1})
+    s.apply(rec("b", 1, {"a": 1}))  # written meanwhile, by someone who saw a:1
+    mine = s.put("/k", {"edit": "mine"}, read.context)
+    assert mine.context == VersionVector({"a": 1})
+    assert held(s) == {Dot("b", 1), mine.dot}  # both edits kept
+    # A write with the context of a read of both ends the conflict.
+    both = s.get("/k")
+    assert both is not None and both.conflict
+    resolved = s.put("/k", {"edit": "merged"}, both.context)
+    assert held(s) == {resolved.dot}
+
+
+def test_a_blind_write_supersedes_everything_held():
+    s = store()
+    s.apply(rec("a", 1))
+    s.apply(rec("b", 1))
+    r = s.put("/k", {"x": 1})
+    assert held(s) == {r.dot} and r.context == VersionVector({"a": 1, "b": 1})
+
+
+def test_a_write_with_the_empty_context_supersedes_nothing():
+    s = store()
+    s.apply(rec("a", 1))
+    r = s.put("/k", {"x": 1}, VersionVector())
+    assert held(s) == {Dot("a", 1), r.dot}
+
+
+def test_a_context_is_closed_over_what_the_versions_it_covers_had_read():
+    """A context cut short (it names b:1 but not a:1, which b:1 superseded) still supersedes
+    a:1 wherever it arrives first: supersession stays transitive."""
+    s = store()
+    s.apply(rec("b", 1, {"a": 1}))
+    r = s.put("/k", {"x": 1}, VersionVector({"b": 1}))
+    assert r.context.covers(Dot("a", 1)) and r.context.covers(Dot("b", 1))
+    elsewhere = store("other")
+    elsewhere.apply(rec("a", 1))
+    elsewhere.apply(r)
+    assert held(elsewhere) == {r.dot}
+
+
+def test_same_origin_siblings_are_not_folded_over_by_a_reader_that_lacks_one():
+    """Two clients of node a wrote concurrently (a:2 and a:3, both having read a:1). A node
+    that holds a:3 but has not received a:2 yet must not claim a:2 in a read's context: a
+    version vector {a:3} would cover it, and a write with it would drop a:2 unseen."""
+    a2 = rec("a", 2, {"a": 1})
+    a3 = rec("a", 3, {"a": 1})
+    s = store()
+    s.apply(rec("a", 1))
+    s.apply(a3)  # a:1 was superseded by both; a:2 still travelling
+    read = s.get("/k")
+    assert read is not None and not read.context.covers(Dot("a", 2))
+    mine = s.put("/k", {"x": 1}, read.context)
+    s.apply(a2)
+    assert held(s) == {Dot("a", 2), mine.dot}
+    # Once a:2 is known, a read covers both with a plain version vector.
+    again = s.get("/k")
+    assert again is not None and again.context == VersionVector({"a": 3, "me": 1})
+
+
+def test_a_read_context_is_compact_when_nothing_is_missing():
+    """Counters are per topic: a:1 and a:7 of one key, a:2..6 of other keys. Once a:2..6
+    are known, the context is the plain vector {a:7}, as before contexts were read."""
+    s = store()
+    s.apply(rec("a", 1))
+    s.apply(rec("a", 7, {"a": 1}))
+    gap = s.get("/k")
+    assert gap is not None and gap.context.dots == {Dot("a", 7)}
+    for counter in range(2, 7):
+        s.apply(rec("a", counter, key="/other"))
+    full = s.get("/k")
+    assert full is not None and full.context == VersionVector({"a": 7})
+    assert not full.context.dots
+
+
+def test_a_context_naming_writes_this_node_never_made_is_refused():
+    s = store()
+    s.put("/k", {"x": 1})
+    with pytest.raises(ValidationError, match="never made"):
+        s.put("/k", {"x": 2}, VersionVector({"me": 5}))
+    with pytest.raises(ValidationError, match="never made"):
+        s.delete("/k", VersionVector({}, [Dot("me", 9)]))
+    assert held(s) == {Dot("me", 1)} and s.counter == 1
+
+
+def test_delete_with_a_context_keeps_concurrent_versions():
+    s = store()
+    s.apply(rec("a", 1))
+    read = s.get("/k")
+    assert read is not None
+    s.apply(rec("b", 1, {"a": 1}))
+    tomb = s.delete("/k", read.context)
+    assert tomb is not None and tomb.tombstone
+    assert held(s) == {Dot("b", 1), tomb.dot}
+    entry = s.get("/k")
+    assert entry is not None and not entry.deleted  # b's edit is still live
+    # A delete with a context of a key not held here writes the tombstone anyway.
+    t = s.delete("/never", VersionVector({"x": 4}))
+    assert t is not None and t.context == VersionVector({"x": 4})
+    assert s.delete("/never/blind") is None
+
+
+def test_put_many_with_contexts():
+    s = store()
+    s.apply(rec("a", 1))
+    s.apply(rec("a", 2, key="/z"))
+    read = s.get("/k")
+    assert read is not None
+    s.apply(rec("b", 1, {"a": 1}))
+    records = s.put_many(
+        [("/k", {"x": 1}), ("/z", {"y": 1}), ("/k", {"x": 2})], {"/k": read.context}
+    )
+    assert held(s) == {Dot("b", 1), records[2].dot}  # the second /k write superseded the first
+    assert held(s, "/z") == {records[1].dot}  # blind
+    with pytest.raises(ValidationError, match="never made"):
+        s.put_many([("/k", {"x": 3})], {"/k": VersionVector({"me": 99})})
+
+
+def test_winner_only_write_with_a_stale_context_follows_the_rank():
+    s = store(winner_only=True)
+    s.apply(rec("a", 1))
+    stale = s.get("/k")
+    assert stale is not None
+    for counter in range(2, 5):
+        s.apply(rec("a", counter, {"a": counter - 1}))
+    r = s.put("/k", {"x": 1}, stale.context)
+    # The held a:4 has read more than this write (rank 4 > 2): it stays the one version.
+    assert held(s) == {Dot("a", 4)} and s.knowledge.contains(r.dot)
+    other = store("o", winner_only=True)
+    for counter in range(1, 5):
+        other.apply(rec("a", counter, {"a": counter - 1} if counter > 1 else None))
+    other.apply(r)
+    assert held(other) == {Dot("a", 4)}  # the same on every replica

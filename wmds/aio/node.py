@@ -31,7 +31,7 @@ import logging
 import os
 import socket
 from collections import Counter, deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -50,6 +50,7 @@ from wmds.core.ids import (
 from wmds.core.messages import Address
 from wmds.core.record import Entry, Record
 from wmds.core.replica import Replica
+from wmds.core.vclock import VersionVector
 from wmds.storage import SqliteStorage, StorageError, open_replica, persist
 
 log = logging.getLogger("wmds.aio")
@@ -89,20 +90,34 @@ class TopicHandle:
         self._node = node
         self.name = check_topic(topic)
 
-    def put(self, key: str, value: Value) -> Record:
-        """Write `value` (a JSON object) at `key`; it is on disk when this returns."""
-        return self._node._put(self.name, key, value)
+    def put(self, key: str, value: Value, context: VersionVector | None = None) -> Record:
+        """Write `value` (a JSON object) at `key`; it is on disk when this returns.
 
-    def put_many(self, items: Iterable[tuple[str, Value]]) -> list[Record]:
+        Give the `context` of the entry the new value was made from (``get(key).context``):
+        the write then supersedes exactly the versions that read returned, and any version
+        that arrived since stays as a sibling. Without a context the write is *blind*: it
+        supersedes every version held now (right for values that depend on nothing read,
+        such as a position)."""
+        return self._node._put(self.name, key, value, context)
+
+    def put_many(
+        self,
+        items: Iterable[tuple[str, Value]],
+        contexts: Mapping[str, VersionVector] | None = None,
+    ) -> list[Record]:
         """Write several values with one save (much faster than one `put` each): all of
-        them are on disk when this returns. A bad item raises before anything is written."""
-        return self._node._write_many(self.name, list(items))
+        them are on disk when this returns. A bad item raises before anything is written.
+        `contexts` gives the context of each key read first (blind for the others)."""
+        return self._node._write_many(self.name, list(items), contexts)
 
-    def delete(self, key: str) -> Record | None:
-        """Write a tombstone for `key` (on disk when this returns); None if never held."""
-        return self._node._delete(self.name, key)
+    def delete(self, key: str, context: VersionVector | None = None) -> Record | None:
+        """Write a tombstone for `key` (on disk when this returns), superseding what
+        `context` covers (blind: every version held); a blind delete of a key never held
+        writes nothing and returns None."""
+        return self._node._delete(self.name, key, context)
 
     def get(self, key: str) -> Entry | None:
+        """Every version held of `key`, winner first, with the `context` of this read."""
         return self._node._core().get(self.name, key)
 
     def keys(self, prefix: str = "/") -> list[str]:
@@ -417,27 +432,32 @@ class Node:
             + sum(w.dropped for ws in self._watchers.values() for w in ws),
         }
 
-    def _put(self, topic: str, key: str, value: Value) -> Record:
+    def _put(self, topic: str, key: str, value: Value, context: VersionVector | None) -> Record:
         replica, _ = self._running()
         now = self._now()
-        record = replica.put(topic, key, value, now)
+        record = replica.put(topic, key, value, now, context)
         self._last_write = now
         self._pump(now, local=True, strict=True)
         return record
 
-    def _delete(self, topic: str, key: str) -> Record | None:
+    def _delete(self, topic: str, key: str, context: VersionVector | None) -> Record | None:
         replica, _ = self._running()
         now = self._now()
-        record = replica.delete(topic, key, now)
+        record = replica.delete(topic, key, now, context)
         if record is not None:
             self._last_write = now
             self._pump(now, local=True, strict=True)
         return record
 
-    def _write_many(self, topic: str, items: list[tuple[str, Value]]) -> list[Record]:
+    def _write_many(
+        self,
+        topic: str,
+        items: list[tuple[str, Value]],
+        contexts: Mapping[str, VersionVector] | None,
+    ) -> list[Record]:
         replica, _ = self._running()
         now = self._now()
-        records = replica.put_many(topic, items, now)
+        records = replica.put_many(topic, items, now, contexts)
         if records:
             self._last_write = now
         self._pump(now, local=True, strict=True)

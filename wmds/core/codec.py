@@ -57,6 +57,7 @@ TYPE_NAMES = {
 MAX_COUNTER = 2**63 - 1
 TEXT_MAX = 64  # name, role, JAUS id, host
 CONTEXT_MAX = 4096  # origins in one record's context
+CONTEXT_DOTS_MAX = 4096  # dots beyond the counters in one record's context
 KNOWLEDGE_ORIGINS_MAX = 65536  # origins in one knowledge
 # Exceptions expanded from one knowledge, in all: a few bytes of runs can name millions of
 # counters, so this bounds what one request or End can make a receiver allocate.
@@ -175,9 +176,17 @@ def encode_nack(nack: Nack) -> bytes:
 
 
 def _context_item(context: VersionVector, origin: str) -> object:
-    if not context:
-        return None
-    return {("" if node == origin else node): counter for node, counter in context.items()}
+    counters = (
+        {("" if node == origin else node): counter for node, counter in context.items()}
+        if context
+        else None
+    )
+    if not context.dots:
+        return counters
+    beyond: dict[str, list[int]] = {}
+    for node, counter in sorted(context.dots):
+        beyond.setdefault("" if node == origin else node, []).append(counter)
+    return [counters, {node: to_runs(counters_) for node, counters_ in beyond.items()}]
 
 
 def encode_records(
@@ -434,8 +443,28 @@ def _expand_runs(raw: object, max_items: int, above: int = -1) -> list[int]:
 
 
 def _context(raw: object, origin: str) -> VersionVector:
+    """A record's context: its counters ({} as None), or [counters, dots beyond as runs]."""
+    if isinstance(raw, list):
+        _expect(len(raw) == 2, "context")
+        entries = _context_counters(raw[0], origin)
+        _expect(isinstance(raw[1], dict) and 0 < len(raw[1]) <= CONTEXT_MAX, "context dots")
+        dots: list[Dot] = []
+        seen: set[str] = set()
+        for node, runs in raw[1].items():
+            name = origin if node == "" else check_origin(node)
+            _expect(name not in seen, "context (repeated origin)")
+            seen.add(name)
+            _expect(isinstance(runs, list) and len(runs) > 0, "context dots")
+            above = entries.get(name, 0) + 1  # a dot next to the counter would be in it
+            left = CONTEXT_DOTS_MAX - len(dots)
+            dots.extend(Dot(name, c) for c in _expand_runs(runs, left, above))
+        return VersionVector(entries, dots)
+    return VersionVector(_context_counters(raw, origin))
+
+
+def _context_counters(raw: object, origin: str) -> dict[str, int]:
     if raw is None:
-        return VersionVector()
+        return {}
     _expect(isinstance(raw, dict) and 0 < len(raw) <= CONTEXT_MAX, "context")
     assert isinstance(raw, dict)
     entries = {}
@@ -444,7 +473,7 @@ def _context(raw: object, origin: str) -> VersionVector:
         _expect(name not in entries, "context (repeated origin)")
         entries[name] = _uint(counter)
         _expect(entries[name] > 0, "context counter")
-    return VersionVector(entries)
+    return entries
 
 
 def _decode_records(sender: str, obj: list[Any]) -> Records:
@@ -470,7 +499,7 @@ def _decode_records(sender: str, obj: list[Any]) -> Records:
             counter += delta
             _expect(counter <= MAX_COUNTER, "counter")
             context = _context(items[i + 3], origin)
-            _expect(context.get(origin) < counter, "context of own origin")
+            _expect(context.max_counter(origin) < counter, "context of own origin")
             records.append(Record(topic, key, value, Dot(origin, counter), context))
     return Records(sender, topic, req_id, seq, tuple(records))
 

@@ -59,6 +59,18 @@ class Knowledge:
 
     __contains__ = contains
 
+    def contains_range(self, node: str, first: int, last: int) -> bool:
+        """True when every counter first..last of `node` is known (an empty range is)."""
+        if last <= self._bases.get(node, 0) or first > last:
+            return True
+        exceptions = self._exceptions.get(node)
+        if exceptions is None:
+            return False
+        start = max(first, self._bases.get(node, 0) + 1)
+        if last - start + 1 > len(exceptions):
+            return False
+        return all(counter in exceptions for counter in range(start, last + 1))
+
     def base(self, node: str) -> int:
         return self._bases.get(node, 0)
 

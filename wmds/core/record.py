@@ -3,11 +3,14 @@
 A record is (topic, key, value, dot, context); a tombstone is a record whose value is None.
 Record r2 *supersedes* r1 (same key) when r2's context covers r1's dot. Versions of a key that
 supersede none of each other are siblings, all kept until a later write supersedes them.
+An entry's `context` is what a read of it saw: handed back with a write, the write supersedes
+exactly those versions (`wmds.core.store.TopicStore.put`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 
 from wmds.core.dot import Dot
 from wmds.core.ids import Value
@@ -32,12 +35,12 @@ class Record:
     def rank(self) -> Rank:
         """A total order that grows strictly along supersession, used to pick a winner.
 
-        The first component is the size of the version's causal history for its key
-        (context plus own dot), so a version that supersedes another always outranks it;
-        ties between concurrent versions are broken by the dot. No wall clock is involved.
+        The first component is the size of the version's causal history (the dots its
+        context covers, plus its own): a version that supersedes another has read it and
+        everything it had read, so it always outranks it; ties between concurrent versions
+        are broken by the dot. No wall clock is involved.
         """
-        history = self.context.total() - self.context.get(self.dot.node) + self.dot.counter
-        return history, self.dot.node, self.dot.counter
+        return self.context.total() + 1, self.dot.node, self.dot.counter
 
     def supersedes(self, other: Record) -> bool:
         return self.context.covers(other.dot)
@@ -45,11 +48,16 @@ class Record:
 
 @dataclass(frozen=True, slots=True)
 class Entry:
-    """What a replica holds for one key: the winner first, then the other siblings."""
+    """What a replica holds for one key: the winner first, then the other siblings.
+
+    `read_context` is set by the store that made the entry (`TopicStore.get`), compacted
+    with what that store knows; without it `context` is computed from the versions.
+    """
 
     topic: str
     key: str
     versions: tuple[Record, ...]
+    read_context: VersionVector | None = field(default=None, compare=False, repr=False)
 
     @property
     def winner(self) -> Record:
@@ -76,8 +84,17 @@ class Entry:
 
     @property
     def context(self) -> VersionVector:
-        """What a write superseding every version held would carry as its context."""
-        context = VersionVector()
-        for version in self.versions:
-            context = context.merge(version.context).with_dot(version.dot)
-        return context
+        """What this read saw: every version here and all they had seen. A write that
+        carries it supersedes exactly these versions (and keeps any other as a sibling)."""
+        if self.read_context is not None:
+            return self.read_context
+        return seen_by(self.versions)
+
+
+def seen_by(versions: Iterable[Record]) -> VersionVector:
+    """The context of a read that returned `versions`: their dots and their contexts (exact,
+    each dot that does not extend its origin's counter kept beyond it)."""
+    context = VersionVector()
+    for version in versions:
+        context = context.merge(version.context).with_dot(version.dot)
+    return context

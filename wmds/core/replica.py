@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import random
 from collections import Counter, deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 from wmds.core.codec import (
@@ -56,6 +57,7 @@ from wmds.core.peers import PeerInfo, PeerTable
 from wmds.core.record import Entry, Record
 from wmds.core.sendqueue import PacedQueue, Queued
 from wmds.core.store import Dirty, TopicStore
+from wmds.core.vclock import VersionVector
 
 UDP_MAX = 65507
 EXPIRY_CHECK = 1.0  # s between two looks for lost peers
@@ -149,25 +151,37 @@ class Replica:
 
     # -- local API -----------------------------------------------------------------------
 
-    def put(self, topic: str, key: str, value: Value, now: float) -> Record:
-        """Write a value locally; it is multicast within `batch_delay`."""
+    def put(
+        self, topic: str, key: str, value: Value, now: float,
+        context: VersionVector | None = None,
+    ) -> Record:  # fmt: skip
+        """Write a value locally; it is multicast within `batch_delay`. It supersedes the
+        versions `context` covers (the `Entry.context` of the writer's read), or every
+        version held when `context` is None (a blind write)."""
         store = self._local_store(topic)
-        record = store.put(key, value)
+        record = store.put(key, value, context)
         self._written(record, now)
         return record
 
-    def put_many(self, topic: str, items: list[tuple[str, Value]], now: float) -> list[Record]:
-        """Write several values (all checked first: a bad one writes nothing)."""
+    def put_many(
+        self, topic: str, items: list[tuple[str, Value]], now: float,
+        contexts: Mapping[str, VersionVector] | None = None,
+    ) -> list[Record]:  # fmt: skip
+        """Write several values (all checked first: a bad one writes nothing), each with
+        the context of its key in `contexts`, blind for keys not in it."""
         store = self._local_store(topic)
-        records = store.put_many(items)
+        records = store.put_many(items, contexts)
         for record in records:
             self._written(record, now)
         return records
 
-    def delete(self, topic: str, key: str, now: float) -> Record | None:
-        """Write a tombstone for `key`; None when the key was never held."""
+    def delete(
+        self, topic: str, key: str, now: float, context: VersionVector | None = None
+    ) -> Record | None:
+        """Write a tombstone for `key` superseding what `context` covers (blind: every
+        version held); a blind delete of a key never held writes nothing and returns None."""
         store = self._local_store(topic)
-        record = store.delete(key)
+        record = store.delete(key, context)
         if record is not None:
             self._written(record, now)
         return record

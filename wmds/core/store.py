@@ -1,8 +1,9 @@
 """`TopicStore`: the versions of every key of one topic, with the topic's knowledge.
 
-Local writes (`put`, `delete`) produce records that supersede every version held for the key;
-remote records are merged by `apply`, keeping concurrent versions as siblings (dotted version
-vectors) or, for a winner-only topic, only the highest-ranked one. Superseded versions are
+Local writes (`put`, `delete`) produce records that supersede the versions their context covers
+(the context of the writer's read; every version held for a blind write); remote records are
+merged by `apply`, keeping concurrent versions as siblings (dotted version vectors) or, for a
+winner-only topic, only the highest-ranked one. Superseded versions are
 dropped at once but their dots stay in the knowledge, so they are never fetched again.
 
 Changes since the last `take_dirty()` are tracked for the storage layer.
@@ -11,10 +12,11 @@ Changes since the last `take_dirty()` are tracked for the storage layer.
 from __future__ import annotations
 
 import bisect
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
 from wmds.core.dot import Dot
+from wmds.core.errors import ValidationError
 from wmds.core.ids import (
     Value,
     check_key,
@@ -25,7 +27,7 @@ from wmds.core.ids import (
     key_in_subtree,
 )
 from wmds.core.knowledge import Knowledge
-from wmds.core.record import Entry, Record
+from wmds.core.record import Entry, Record, seen_by
 from wmds.core.vclock import VersionVector
 
 
@@ -70,42 +72,80 @@ class TopicStore:
 
     # -- local writes --------------------------------------------------------------------
 
-    def put(self, key: str, value: Value) -> Record:
+    def put(self, key: str, value: Value, context: VersionVector | None = None) -> Record:
+        """Write `value` at `key`. With a `context` (an `Entry.context` the writer read) the
+        write supersedes exactly the versions it covers; without one it is *blind* and
+        supersedes every version held here."""
         check_key(key)
         check_value(value)
         if self._value_size is not None:
             check_size(self._value_size(value), self.max_value_bytes, f"value of {key}")
-        return self._write(key, value)
+        self._check_context(context)
+        return self._write(key, value, context)
 
-    def put_many(self, items: list[tuple[str, Value]]) -> list[Record]:
-        """Write several values; all are checked first, so a bad one writes nothing."""
+    def put_many(
+        self, items: list[tuple[str, Value]], contexts: Mapping[str, VersionVector] | None = None
+    ) -> list[Record]:
+        """Write several values, each with the context of its key in `contexts` (blind for a
+        key not in it); all are checked first, so a bad one writes nothing. A key written
+        twice: the second write supersedes the first."""
+        contexts = contexts or {}
         for key, value in items:
             check_key(key)
             check_value(value)
             if self._value_size is not None:
                 check_size(self._value_size(value), self.max_value_bytes, f"value of {key}")
-        return [self._write(key, value) for key, value in items]
+        for context in contexts.values():
+            self._check_context(context)
+        records: list[Record] = []
+        written: dict[str, Record] = {}
+        for key, value in items:
+            context = contexts.get(key)
+            before = written.get(key)
+            if context is not None and before is not None:
+                context = context.merge(before.context).with_dot(before.dot)
+            written[key] = self._write(key, value, context)
+            records.append(written[key])
+        return records
 
-    def delete(self, key: str) -> Record | None:
-        """Write a tombstone superseding every version held; None when the key is unknown."""
+    def delete(self, key: str, context: VersionVector | None = None) -> Record | None:
+        """Write a tombstone superseding the versions `context` covers (every version held,
+        when blind). Blind, for a key not held: nothing is written and None returned."""
         check_key(key)
-        if key not in self._versions:
+        self._check_context(context)
+        if context is None and key not in self._versions:
             return None
-        return self._write(key, None)
+        return self._write(key, None, context)
 
-    def _write(self, key: str, value: Value | None) -> Record:
+    def read_context(self, key: str) -> VersionVector:
+        """The context of a read of `key` now: every version held and what they had read,
+        compacted where this store's knowledge leaves no room for an unseen sibling."""
+        return seen_by(self._versions.get(key, ())).fold(self.knowledge)
+
+    def _check_context(self, context: VersionVector | None) -> None:
+        if context is not None and context.max_counter(self.origin) > self.counter:
+            raise ValidationError(
+                f"the context names write {self.origin}:{context.max_counter(self.origin)},"
+                f" which this node never made (its last is {self.origin}:{self.counter}):"
+                " a context must come from a read"
+            )
+
+    def _write(self, key: str, value: Value | None, context: VersionVector | None) -> Record:
         held = self._versions.get(key, [])
-        context = VersionVector()
-        for version in held:
-            context = context.merge(version.context).with_dot(version.dot)
+        if context is None:
+            context = self.read_context(key)
+        else:
+            # What a superseded version had read is read too, even when a context was cut
+            # short: supersession stays transitive, so every replica drops the same versions.
+            for version in held:
+                if context.covers(version.dot):
+                    context = context.merge(version.context)
         self.counter += 1
         self._dirty.counter = True
         record = Record(self.topic, key, value, Dot(self.origin, self.counter), context)
         self.knowledge.add(record.dot)
         self._dirty.knowledge = True
-        for version in held:
-            self._forget(version)
-        self._hold(record, [])
+        self._merge(record, held)
         return record
 
     # -- remote records ------------------------------------------------------------------
@@ -116,27 +156,14 @@ class TopicStore:
         # its context: never reuse their counters.
         if record.dot.node == self.origin:
             self.raise_counter(record.dot.counter)
-        self.raise_counter(record.context.get(self.origin))
+        self.raise_counter(record.context.max_counter(self.origin))
         if not self.knowledge.add(record.dot):
             return False
         self._dirty.knowledge = True
         held = self._versions.get(record.key, [])
         if any(version.supersedes(record) for version in held):
             return False
-        if self.winner_only and held:
-            best = max(held, key=lambda v: v.rank)
-            if best.rank > record.rank and not record.supersedes(best):
-                return False
-            for version in held:
-                self._forget(version)
-            self._hold(record, [])
-            return True
-        kept = [version for version in held if not record.supersedes(version)]
-        for version in held:
-            if record.supersedes(version):
-                self._forget(version)
-        self._hold(record, kept)
-        return True
+        return self._merge(record, held)
 
     def merge_knowledge(self, knowledge: Knowledge) -> bool:
         """Learn dots whose versions are held elsewhere or superseded (after a full catch-up)."""
@@ -158,7 +185,7 @@ class TopicStore:
         held = self._versions.get(key)
         if not held:
             return None
-        return Entry(self.topic, key, tuple(held))
+        return Entry(self.topic, key, tuple(held), seen_by(held).fold(self.knowledge))
 
     def keys(self, prefix: str = "/", *, include_deleted: bool = False) -> list[str]:
         prefix = check_prefix(prefix)
@@ -205,6 +232,29 @@ class TopicStore:
         self._dirty = Dirty()
 
     # -- internals -----------------------------------------------------------------------
+
+    def _merge(self, record: Record, held: list[Record]) -> bool:
+        """Hold `record` (superseded by none of `held`), dropping what it supersedes; in a
+        winner-only topic only the highest-ranked version stays. True when `record` is held."""
+        kept = []
+        for version in held:
+            if record.supersedes(version):
+                self._forget(version)
+            else:
+                kept.append(version)
+        if self.winner_only and kept:
+            best = max(kept, key=lambda v: v.rank)
+            if best.rank > record.rank:
+                for version in kept:
+                    if version is not best:
+                        self._forget(version)
+                self._versions[record.key] = [best]
+                return False
+            for version in kept:
+                self._forget(version)
+            kept = []
+        self._hold(record, kept)
+        return True
 
     def _hold(self, record: Record, others: list[Record]) -> None:
         if others:

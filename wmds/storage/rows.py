@@ -40,8 +40,16 @@ def record_row(record: Record) -> RecordRow:
         record.dot.counter,
         record.key,
         value,
-        packb(dict(record.context.items())),
+        packb(_context_blob(record.context)),
     )
+
+
+def _context_blob(context: VersionVector) -> object:
+    """A context as stored: its counters, or [counters, [[origin, counter], ...]] when it
+    covers dots beyond them."""
+    if not context.dots:
+        return context.counters()
+    return [context.counters(), [list(dot) for dot in sorted(context.dots)]]
 
 
 def record_from_row(
@@ -61,18 +69,32 @@ def record_from_row(
         if not isinstance(item, dict):
             raise RowError(f"value is a {type(item).__name__}, not an object")
         decoded_value = item
-    raw = _unpack(context, "context")
+    context_ = _context(_unpack(context, "context"))
+    if context_.max_counter(origin_) >= counter_:
+        raise RowError("context covers the record's own dot")
+    return Record(topic, key_, decoded_value, Dot(origin_, counter_), context_)
+
+
+def _context(raw: object) -> VersionVector:
+    beyond: list[Any] = []
+    if isinstance(raw, list):
+        if len(raw) != 2 or not isinstance(raw[1], list):
+            raise RowError("context is neither a map nor [map, dots]")
+        raw, beyond = raw
     if not isinstance(raw, dict):
         raise RowError("context is not a map")
     entries: dict[str, int] = {}
-    for node, seen in raw.items():
-        try:
+    dots: list[Dot] = []
+    try:
+        for node, seen in raw.items():
             entries[check_origin(node)] = _counter(seen, "context counter")
-        except ValidationError as exc:
-            raise RowError(f"context: {exc}") from None
-    if entries.get(origin_, 0) >= counter_:
-        raise RowError("context covers the record's own dot")
-    return Record(topic, key_, decoded_value, Dot(origin_, counter_), VersionVector(entries))
+        for item in beyond:
+            if not isinstance(item, list) or len(item) != 2:
+                raise RowError("context dot is not [origin, counter]")
+            dots.append(Dot(check_origin(item[0]), _counter(item[1], "context dot")))
+    except ValidationError as exc:
+        raise RowError(f"context: {exc}") from None
+    return VersionVector(entries, dots)
 
 
 def knowledge_rows(knowledge: Knowledge) -> dict[str, KnowledgeRow]:
