@@ -26,6 +26,7 @@ from urllib.parse import quote
 
 import httpx
 
+from wmds.api.context_token import HEADER as CONTEXT_HEADER
 from wmds.api.paths import API_PREFIX, item_path
 from wmds.core.errors import ValidationError, WmdsError
 from wmds.core.ids import check_key, check_prefix, check_topic, format_bytes
@@ -65,6 +66,10 @@ example:
   wmds put --node op1 team /nodes/o1/location '{{"x": 1.5, "y": 2.0}}'
   wmds get --node op1 team /nodes/o1/location
   wmds status --node op1
+
+read-modify-write without losing a concurrent edit (get prints the value, then the token):
+  token=$(wmds get --node op1 --context team /pois/p1 | sed -n 's/^context: //p')
+  wmds put --node op1 --context "$token" team /pois/p1 '{{"label": "door, open"}}'
 """
 
 NODE_HELP = (
@@ -74,12 +79,33 @@ NODE_HELP = (
 )
 
 
+CONTEXT_READ_HELP = (
+    "also print the context of this read: after the value line, a line 'context: TOKEN'"
+    " (also when the key is not held, exit 1). Hand TOKEN to put/rm --context; with --json"
+    " it is the JSON's 'context' field"
+)
+CONTEXT_WRITE_HELP = (
+    "the context TOKEN of the read this write was made from (`wmds get --context`): the"
+    " write then replaces exactly the versions that read saw, and a version written"
+    " meanwhile is kept beside it (a warning says so). Without it the write is blind and"
+    " replaces every version the node holds"
+)
+
+
 class UsageError(Exception):
     """A bad command line: exit 2."""
 
 
 class CommandError(Exception):
     """A command that cannot be done (node unreachable, key absent, ...): exit 1."""
+
+
+class Refused(CommandError):
+    """The node refused the request (4xx): its one-line error, with the answer's headers."""
+
+    def __init__(self, message: str, headers: httpx.Headers) -> None:
+        super().__init__(message)
+        self.headers = headers
 
 
 class _Parser(argparse.ArgumentParser):
@@ -110,6 +136,16 @@ def _key(text: str) -> str:
         return check_key(key)
     except ValidationError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _token(text: str) -> str:
+    """A context token as `wmds get --context` printed it; the node checks the rest."""
+    token = text.strip()
+    if any(not "!" <= char <= "~" for char in token):
+        raise argparse.ArgumentTypeError(
+            "not a context token (pass the token `wmds get --context` printed, unchanged)"
+        )
+    return token
 
 
 def _prefix(text: str) -> str:
@@ -162,13 +198,17 @@ def build_parser() -> argparse.ArgumentParser:
         help='a JSON object, e.g. \'{"x": 1.5}\' (bytes as {"$bytes": "<base64>"}); - reads stdin',
     )
     put.add_argument("--json", action="store_true", help="print the stored item as JSON")
+    put.add_argument("--context", type=_token, metavar="TOKEN", help=CONTEXT_WRITE_HELP)
 
     get = client("get", "print the value of a key", cmd_get)
     get.add_argument("topic", type=_topic, metavar="TOPIC")
     get.add_argument("key", type=_key, metavar="KEY", help="e.g. /nodes/o1/location")
     get.add_argument(
-        "--json", action="store_true", help="print the whole item: value, dot and siblings"
+        "--json",
+        action="store_true",
+        help="print the whole item: value, dot, siblings and context",
     )
+    get.add_argument("--context", action="store_true", help=CONTEXT_READ_HELP)
 
     keys = client("keys", "list the keys of a topic", cmd_keys)
     keys.add_argument("topic", type=_topic, metavar="TOPIC")
@@ -178,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     rm = client("rm", "delete a key", cmd_rm)
     rm.add_argument("topic", type=_topic, metavar="TOPIC")
     rm.add_argument("key", type=_key, metavar="KEY", help="e.g. /nodes/o1/location")
+    rm.add_argument("--context", type=_token, metavar="TOKEN", help=CONTEXT_WRITE_HELP)
 
     watch = client("watch", "print one JSON line per change until Ctrl-C", cmd_watch)
     watch.add_argument("topic", type=_topic, metavar="TOPIC")
@@ -374,12 +415,14 @@ class Client:
         except httpx.HTTPError as exc:
             raise CommandError(f"talking to node at {self.url} failed: {exc}") from None
 
-    def request(self, method: str, path: str, body: Any = None) -> Any:
+    def request(
+        self, method: str, path: str, body: Any = None, headers: dict[str, str] | None = None
+    ) -> Any:
         with self._errors():
             if body is None:
-                response = self._http.request(method, path)
+                response = self._http.request(method, path, headers=headers)
             else:
-                response = self._http.request(method, path, json=body)
+                response = self._http.request(method, path, json=body, headers=headers)
         return self._answer(response)
 
     def _answer(self, response: httpx.Response) -> Any:
@@ -391,7 +434,7 @@ class Client:
             message = data.get("error") if isinstance(data, dict) else None
             if not isinstance(message, str):
                 message = f"node at {self.url} answered {response.status_code}"
-            raise CommandError(message)
+            raise Refused(message, response.headers)
         if data is None:
             raise CommandError(f"node at {self.url} answered something that is not JSON")
         return data
@@ -436,24 +479,58 @@ def _read_value(text: str) -> dict[str, Any]:
     return value
 
 
+def _context_headers(args: argparse.Namespace) -> dict[str, str] | None:
+    return None if args.context is None else {CONTEXT_HEADER: args.context}
+
+
+def _warn_conflict(command: str, item: dict[str, Any]) -> None:
+    """One line on stderr when a write left versions written meanwhile beside its own."""
+    siblings = item.get("siblings") or []
+    if command == "put" and len(siblings) > 1:
+        print(
+            f"wmds put: warning: {item['key']} now holds {len(siblings)} versions (someone"
+            " changed it meanwhile); `wmds get --json` shows them all",
+            file=sys.stderr,
+            flush=True,
+        )
+    live = [sibling for sibling in siblings if not sibling.get("tombstone")]
+    if command == "rm" and live:
+        print(
+            f"wmds rm: warning: {item['key']} still holds {len(live)} live version(s)"
+            " (someone changed it meanwhile, and the delete kept it); `wmds get --json`"
+            " shows every version",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def cmd_put(args: argparse.Namespace) -> int:
     value = _read_value(args.value)
     with Client(node_url(args.node)) as client:
-        item = client.request("PUT", item_path(args.topic, args.key), value)
+        item = client.request("PUT", item_path(args.topic, args.key), value, _context_headers(args))
     if args.json:
         print(_dump(item), flush=True)
     else:
-        print(f"{args.topic} {item['key']} = {item['dot']}", flush=True)
+        print(f"{args.topic} {item['key']} = {item.get('written') or item['dot']}", flush=True)
+    _warn_conflict("put", item)
     return EXIT_OK
 
 
 def cmd_get(args: argparse.Namespace) -> int:
     with Client(node_url(args.node)) as client:
-        item = client.request("GET", item_path(args.topic, args.key))
+        try:
+            item = client.request("GET", item_path(args.topic, args.key))
+        except Refused as exc:  # a key not held: its context still lets a write keep others
+            token = exc.headers.get(CONTEXT_HEADER)
+            if args.context and not args.json and token:
+                print(f"context: {token}", flush=True)
+            raise
     if args.json:
         print(_dump(item), flush=True)
         return EXIT_OK
     print(_dump(item["value"]), flush=True)
+    if args.context:
+        print(f"context: {item['context']}", flush=True)
     siblings = item.get("siblings") or []
     if len(siblings) > 1:
         print(
@@ -479,8 +556,11 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
 def cmd_rm(args: argparse.Namespace) -> int:
     with Client(node_url(args.node)) as client:
-        item = client.request("DELETE", item_path(args.topic, args.key))
-    print(f"{args.topic} {item['key']} deleted ({item['dot']})", flush=True)
+        item = client.request(
+            "DELETE", item_path(args.topic, args.key), headers=_context_headers(args)
+        )
+    print(f"{args.topic} {item['key']} deleted ({item.get('written') or item['dot']})", flush=True)
+    _warn_conflict("rm", item)
     return EXIT_OK
 
 

@@ -99,6 +99,8 @@ async def test_put_get_keys_delete(client: httpx.AsyncClient, node: Node) -> Non
     assert response.status_code == 200
     item = response.json()
     dot = f"{node.node_id}:1"
+    context = item.pop("context")
+    assert isinstance(context, str) and context
     assert item == {
         "topic": "team",
         "key": "/nodes/o1/location",
@@ -106,8 +108,10 @@ async def test_put_get_keys_delete(client: httpx.AsyncClient, node: Node) -> Non
         "dot": dot,
         "tombstone": False,
         "siblings": [{"value": value, "dot": dot, "tombstone": False}],
+        "written": dot,
     }
-    assert (await client.get(f"{ITEM}/nodes/o1/location")).json() == item
+    got = (await client.get(f"{ITEM}/nodes/o1/location")).json()
+    assert got == {**item, "context": context, "written": None}
     entry = node.topic("team").get("/nodes/o1/location")
     assert entry is not None and entry.value == value
 
@@ -123,6 +127,7 @@ async def test_put_get_keys_delete(client: httpx.AsyncClient, node: Node) -> Non
     deleted = await client.delete(f"{ITEM}/nodes/o1/location")
     assert deleted.status_code == 200
     assert deleted.json()["tombstone"] is True and deleted.json()["value"] is None
+    assert deleted.json()["written"] == deleted.json()["dot"] == f"{node.node_id}:4"
     assert_error(await client.get(f"{ITEM}/nodes/o1/location"), 404, "/nodes/o1/location")
     assert_error(await client.delete(f"{ITEM}/nodes/o1/location"), 404)
     keys = await client.get(f"{API}/topics/team/keys", params={"prefix": "/nodes"})
@@ -357,6 +362,8 @@ async def test_watch_streams_changes_made_on_another_node(
             bravo.topic("team").put("/elsewhere", {"ignored": True})
             bravo.topic("team").put("/nodes/b/location", {"x": 3, "raw": b"\x01"})
             event = await next_event(queue)
+            context = event.pop("context")
+            assert isinstance(context, str) and context
             assert event == {
                 "topic": "team",
                 "key": "/nodes/b/location",

@@ -1,6 +1,7 @@
 """`wmds.api.client.RestStore` against real `python -m wmds run` processes: round trips with
-bytes, siblings, the SSE watch (and its reconnection), one-line errors, and the world model
-services running attached to a node.
+bytes, siblings, causal contexts (reads, writes that carry them, watch events), the SSE watch
+(and its reconnection), one-line errors, and the world model services running attached to a
+node.
 
 The node processes are started like `tests.cli.test_cli` does (its `NodeProcess`), insecure,
 on a private multicast group and port, REST on 127.0.0.1.
@@ -13,10 +14,13 @@ import logging
 import os
 import signal
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 
 from tests.cli.test_cli import NodeProcess, free_port, private_net
@@ -28,6 +32,8 @@ from wmds.api.client import (
     RestWatch,
     parse_dot,
 )
+from wmds.api.context_token import HEADER, context_token, parse_context_token
+from wmds.api.paths import item_path
 from wmds.core.dot import Dot
 from wmds.core.errors import ValidationError
 from wmds.core.events import KeyChanged
@@ -124,11 +130,12 @@ def test_put_get_keys_delete_round_trip_with_bytes(store: RestStore) -> None:
     assert record.topic == "team" and record.key == "/rt/a"
     assert record.value == value
     assert isinstance(record.dot, Dot) and record.dot.node == store.node_id
-    assert record.context == VersionVector()  # contexts are not exposed by the API
+    assert record.context == VersionVector()  # a version's own context is not exposed
 
     entry = team.get("/rt/a")
     assert entry is not None and entry.value == value and entry.winner.dot == record.dot
     assert entry.versions == (record,) and not entry.conflict
+    assert entry.read_context is not None and entry.context.covers(record.dot)
     assert isinstance(entry.value["image"], bytes)
 
     team.put("/rt/b/c", {"n": 2})
@@ -184,6 +191,114 @@ def test_siblings_of_concurrent_writes_are_visible(spawn: Spawn) -> None:
         resolved = a.topic("team").put("/door", {"open": True, "by": b"ab"})
         after = a.topic("team").get("/door")
         assert after is not None and after.versions == (resolved,)
+
+
+# -- causal contexts --------------------------------------------------------------------------
+
+
+def test_a_read_carries_the_context_the_node_gave(store: RestStore, node_url: str) -> None:
+    team = store.topic("team")
+    team.put("/ctx/read", {"v": 1})
+    entry = team.get("/ctx/read")
+    assert entry is not None and entry.read_context is not None
+    raw = httpx.get(node_url + item_path("team", "/ctx/read"), timeout=5)
+    assert entry.context == parse_context_token("team", "/ctx/read", raw.headers[HEADER])
+    assert entry.context != VersionVector()
+
+
+def test_a_write_with_an_old_context_keeps_the_concurrent_one(node_url: str) -> None:
+    with RestStore(node_url) as mine, RestStore(node_url) as theirs:
+        key = "/ctx/rmw"
+        mine.topic("team").put(key, {"n": 1})
+        read = mine.topic("team").get(key)
+        assert read is not None
+        meanwhile = theirs.topic("team").put(key, {"n": 10})  # blind, after my read
+
+        written = mine.topic("team").put(key, {"n": 2}, read.context)
+        assert written.value == {"n": 2} and written.dot.node == mine.node_id
+        both = mine.topic("team").get(key)
+        assert both is not None and both.conflict
+        assert {v.dot for v in both.versions} == {written.dot, meanwhile.dot}
+        # `put` answers the version it wrote, even where it does not win.
+        assert written in both.versions
+
+        merged = mine.topic("team").put(key, {"n": 12}, both.context)
+        after = mine.topic("team").get(key)
+        assert after is not None and after.versions == (merged,)
+
+        # A write that read nothing (the empty context) ranks below one with a longer
+        # history: `put` still answers the version it wrote, not the winner.
+        theirs.topic("team").put("/ctx/loses", {"n": 1})
+        winner = theirs.topic("team").put("/ctx/loses", {"n": 2})
+        loser = mine.topic("team").put("/ctx/loses", {"n": 3}, VersionVector())
+        assert loser.value == {"n": 3} and loser.dot != winner.dot
+        held = mine.topic("team").get("/ctx/loses")
+        assert held is not None and held.versions == (winner, loser)
+
+
+def test_a_delete_with_an_old_context_keeps_the_concurrent_version(node_url: str) -> None:
+    with RestStore(node_url) as mine, RestStore(node_url) as theirs:
+        key = "/ctx/rm"
+        mine.topic("team").put(key, {"n": 1})
+        read = mine.topic("team").get(key)
+        assert read is not None
+        meanwhile = theirs.topic("team").put(key, {"n": 10})
+        tombstone = mine.topic("team").delete(key, read.context)
+        assert tombstone is not None and tombstone.tombstone
+        left = mine.topic("team").get(key)
+        assert left is not None and not left.deleted  # the winner may be either version
+        assert [v.value for v in left.versions if not v.tombstone] == [{"n": 10}]
+        assert {v.dot for v in left.versions} == {tombstone.dot, meanwhile.dot}
+
+        # With a context, a delete writes its tombstone even for a key not held.
+        never = mine.topic("team").delete("/ctx/never-held", VersionVector())
+        assert never is not None and never.tombstone and never.dot.node == mine.node_id
+        assert mine.topic("team").delete("/ctx/never-held") is None  # blind: deleted already
+
+
+def test_a_context_the_node_cannot_have_given_is_refused(store: RestStore) -> None:
+    team = store.topic("team")
+    team.put("/ctx/bad", {"v": 1})
+    unborn = VersionVector({store.node_id: 10**9})
+    with pytest.raises(RestValidationError, match="never made") as refused:
+        team.put("/ctx/bad", {"v": 2}, unborn)
+    assert refused.value.status == 400 and "\n" not in str(refused.value)
+    with pytest.raises(RestValidationError, match="never made"):
+        team.delete("/ctx/bad", unborn)
+    entry = team.get("/ctx/bad")
+    assert entry is not None and entry.value == {"v": 1} and not entry.conflict
+
+
+def test_a_context_token_is_bound_to_its_item(store: RestStore) -> None:
+    token = context_token("team", "/ctx/a", VersionVector({"alpha-1": 3}))
+    assert parse_context_token("team", "/ctx/a", token) == VersionVector({"alpha-1": 3})
+    response = store._http.put(item_path("team", "/ctx/b"), json={"v": 1}, headers={HEADER: token})
+    assert response.status_code == 400 and "another item" in response.json()["error"]
+
+
+async def test_contexts_pass_through_the_watch(node_url: str) -> None:
+    with RestStore(node_url) as watcher, RestStore(node_url) as writer:
+        watch = watcher.topic("team").watch("/ctx/w")
+        assert await watch.wait_connected(WAIT)
+        first = writer.topic("team").put("/ctx/w/a", {"v": 1})
+        change = await next_change(watch)
+        assert change.entry is not None and change.entry.read_context is not None
+        assert change.entry.context.covers(first.dot)
+
+        writer.topic("team").put("/ctx/w/a", {"v": 2})  # the first event did not show it
+        await next_change(watch)
+        watcher.topic("team").put("/ctx/w/a", {"v": 3}, change.entry.context)
+        conflict = await next_change(watch)
+        assert conflict.entry is not None and len(conflict.entry.versions) == 2
+        resolved = watcher.topic("team").put("/ctx/w/a", {"v": 4}, conflict.entry.context)
+        entry = writer.topic("team").get("/ctx/w/a")
+        assert entry is not None and entry.versions == (resolved,)
+        watch.close()
+
+
+def test_the_client_does_not_load_the_server() -> None:
+    code = "import sys, wmds.api.client; sys.exit('fastapi' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
 
 
 # -- watch ------------------------------------------------------------------------------------

@@ -3,8 +3,13 @@
 The node and its server run in an event loop of their own thread (the node is not
 thread-safe, so it must live where uvicorn calls the app); schemathesis sends its generated
 requests (valid and invalid) over HTTP and checks that no answer is a 5xx and that every
-answer conforms to `/openapi.json` (status code, content type, body schema). The watch stream
-never ends by itself, so it is left to tests/api/test_app.py.
+answer conforms to `/openapi.json` (status code, content type, body schema, and headers). The
+watch stream never ends by itself, so it is left to tests/api/test_app.py.
+
+The `WM-Context` request header is an opaque token that a schema cannot generate: a valid
+request (positive mode) that carries one gets a real token of its item (of the empty context,
+which any write may carry); invalid requests keep what schemathesis made, which the node must
+refuse with a 4xx.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 import pytest
 import schemathesis
@@ -24,6 +30,8 @@ from schemathesis.generation import GenerationMode
 from tests.api.conftest import node_config, random_net
 from wmds.aio import Node
 from wmds.api import RestServer, create_app
+from wmds.api.context_token import HEADER, context_token
+from wmds.core.vclock import VersionVector
 
 MAX_EXAMPLES = 40
 
@@ -130,6 +138,10 @@ def test_operation_conforms_to_the_schema(
         suppress_health_check=list(HealthCheck),
     )
     def check(case: Any) -> None:
+        if mode.is_positive and case.headers and HEADER in case.headers:
+            # (schemathesis may hold the key percent-encoded; a key never holds '%' itself)
+            topic, key = case.path_parameters["topic"], unquote(case.path_parameters["key"])
+            case.headers[HEADER] = context_token(topic, "/" + key, VersionVector())
         response = case.call_and_validate(base_url=served_url)
         assert response.status_code < 500, response.text
 

@@ -1,5 +1,6 @@
 """The `wmds` command as real processes: `python -m wmds run` nodes on 127.0.0.1 replicating
-to each other, the client commands through their REST APIs, signals, and error exits.
+to each other, the client commands through their REST APIs (with causal contexts: `get
+--context`, `put|rm --context`), signals, and error exits.
 
 Argument checking is also tested in-process through `wmds.cli.main` (fast); every error is
 one line on stderr, exit 2 for usage and 1 for runtime, and never a traceback.
@@ -257,6 +258,75 @@ def test_two_nodes_replicate_through_the_cli(
         assert "stopped" in process.stderr
 
 
+def context_of(result: subprocess.CompletedProcess[str]) -> str:
+    """The token of `wmds get --context`: its last stdout line, 'context: TOKEN'."""
+    label, _, token = result.stdout.splitlines()[-1].partition(": ")
+    assert label == "context" and token, result.stdout
+    return token
+
+
+def test_contexts_through_the_cli(spawn: Callable[..., NodeProcess], wmds: Wmds) -> None:
+    url = spawn(
+        "--name", "ctx", "--data", "ctx", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    ).url
+    node = ["--node", url]
+    assert wmds("put", *node, "team", "/k", '{"v": 1}').returncode == 0
+    read = wmds("get", *node, "--context", "team", "/k")
+    assert read.returncode == 0, read.stderr
+    assert read.stdout.splitlines()[0] == '{"v":1}' and len(read.stdout.splitlines()) == 2
+    token = context_of(read)
+    as_json = json.loads(wmds("get", *node, "--json", "--context", "team", "/k").stdout)
+    assert as_json["context"] == token
+
+    # Someone writes meanwhile; a write with the old context keeps both, and says so.
+    assert wmds("put", *node, "team", "/k", '{"v": 2}').returncode == 0
+    kept = wmds("put", *node, "--context", token, "team", "/k", '{"v": 3}')
+    assert kept.returncode == 0, kept.stderr
+    ctx_id = json.loads(wmds("status", *node, "--json").stdout)["id"]
+    assert kept.stdout.strip() == f"team /k = {ctx_id}:3"  # the version it wrote
+    assert kept.stderr.strip().splitlines() == [
+        "wmds put: warning: /k now holds 2 versions (someone changed it meanwhile);"
+        " `wmds get --json` shows them all"
+    ]
+    both = wmds("get", *node, "--context", "team", "/k")
+    assert "2 concurrent versions" in both.stderr
+    siblings = json.loads(wmds("get", *node, "--json", "team", "/k").stdout)["siblings"]
+    assert sorted(s["value"]["v"] for s in siblings) == [2, 3]
+
+    # A write with the context of a read of both resolves the conflict, silently.
+    merged = wmds("put", *node, "--context", context_of(both), "team", "/k", '{"v": 23}')
+    assert merged.returncode == 0 and merged.stderr == "", merged.stderr
+    assert len(json.loads(wmds("get", *node, "--json", "team", "/k").stdout)["siblings"]) == 1
+
+    # rm with an old context keeps a version written meanwhile, and says so.
+    old = context_of(wmds("get", *node, "--context", "team", "/k"))
+    assert wmds("put", *node, "team", "/k", '{"v": 4}').returncode == 0
+    removed = wmds("rm", *node, "--context", old, "team", "/k")
+    assert removed.returncode == 0, removed.stderr
+    assert removed.stdout.strip() == f"team /k deleted ({ctx_id}:6)"
+    assert "wmds rm: warning: /k still holds 1 live version(s)" in removed.stderr
+    assert len(removed.stderr.strip().splitlines()) == 1
+    left = json.loads(wmds("get", *node, "--json", "team", "/k").stdout)["siblings"]
+    assert sorted(json.dumps(s["value"]) for s in left) == ["null", '{"v": 4}']
+
+    # A key not held: exit 1, but the context is printed, and keeps a concurrent creation.
+    missing = wmds("get", *node, "--context", "team", "/new")
+    one_line_error(missing, 1, "not held")
+    fresh = context_of(missing)
+    assert wmds("put", *node, "team", "/new", '{"by": "other"}').returncode == 0
+    created = wmds("put", *node, "--context", fresh, "team", "/new", '{"by": "me"}')
+    assert created.returncode == 0 and "now holds 2 versions" in created.stderr
+
+    # Bad tokens: the node's one-line error, exit 1, nothing written.
+    one_line_error(
+        wmds("put", *node, "--context", "garbage", "team", "/k", "{}"), 1, "not a context token"
+    )
+    one_line_error(wmds("rm", *node, "--context", fresh, "team", "/k"), 1, "another item")
+    one_line_error(wmds("put", *node, "--context", "", "team", "/k", "{}"), 1, "is empty")
+    after = json.loads(wmds("get", *node, "--json", "team", "/k").stdout)["siblings"]
+    assert after == left
+
+
 def test_an_insecure_node_says_so_and_stops_on_sigint(
     spawn: Callable[..., NodeProcess], wmds: Wmds, tmp_path: Path
 ) -> None:
@@ -341,6 +411,9 @@ def test_keygen_refuses_to_overwrite(wmds: Wmds, tmp_path: Path) -> None:
         (["get", "team", "a//b"], "empty segment"),
         (["keys", "team", "--prefix", "a b"], "may hold only"),
         (["get", "--node", "no-such-dir", "team", "k"], "neither a URL"),
+        (["put", "--context", "tok en", "team", "k", "{}"], "not a context token"),
+        (["rm", "--context", "tökén", "team", "k"], "not a context token"),
+        (["put", "--context"], "expected one argument"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(
@@ -374,7 +447,11 @@ def test_help_exits_0(capsys: pytest.CaptureFixture[str]) -> None:
     ):
         assert option in out
     assert main(["get", "--help"]) == 0
-    assert "WMDS_NODE" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "WMDS_NODE" in out and "--context" in out and "context: TOKEN" in out
+    for command in ("put", "rm"):
+        assert main([command, "--help"]) == 0
+        assert "--context TOKEN" in capsys.readouterr().out
 
 
 def test_where_clients_find_the_node(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

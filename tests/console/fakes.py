@@ -22,6 +22,7 @@ from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
 from wmds.core.record import Entry, Record
 from wmds.core.store import TopicStore as CoreTopicStore
+from wmds.core.vclock import VersionVector
 from wmds.services.grid import GridMeta, GridPublisher, OccupancyGrid
 from wmds.services.snapshots import SnapshotStore
 from wmds.services.world import WorldModel
@@ -62,13 +63,13 @@ class FakeTopic:
             if key.startswith(watch.prefix.rstrip("/")):
                 watch.queue.put_nowait(change)
 
-    def put(self, key: str, value: Value) -> Record:
-        record = self.core.put(key, value)
+    def put(self, key: str, value: Value, context: VersionVector | None = None) -> Record:
+        record = self.core.put(key, value, context)
         self._changed(key, True)
         return record
 
-    def delete(self, key: str) -> Record | None:
-        record = self.core.delete(key)
+    def delete(self, key: str, context: VersionVector | None = None) -> Record | None:
+        record = self.core.delete(key, context)
         self._changed(key, True)
         return record
 

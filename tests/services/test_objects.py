@@ -213,3 +213,80 @@ async def test_resolve_by_choosing_one_version(net: Net, start_node: StartNode) 
         return obj is not None and obj.conflict is None and obj.value.title == "crate A"  # type: ignore[union-attr]
 
     await eventually(lambda: settled(db_a) and settled(db_b), timeout=10, what="crate A on both")
+
+
+async def test_an_edit_from_a_stale_read_keeps_the_edit_made_meanwhile(
+    net: Net, start_node: StartNode
+) -> None:
+    """The lost update of issue 11: the analyst opens the object, the commander edits and
+    saves, then the analyst saves. Both edits stay, on both nodes, and the analyst's write
+    says so at once."""
+    commander = await start_node(net, "commander")
+    analyst = await start_node(net, "analyst")
+    at_commander, at_analyst = ObjectDatabase(commander), ObjectDatabase(analyst)
+    oid = at_commander.create("barrel", notes="by the door").object_id
+    await eventually(lambda: at_analyst.get(oid) is not None, what="the object at the analyst")
+    opened = at_analyst.get(oid)  # the analyst's editor opens
+    assert opened is not None
+    edited = at_commander.update(oid, title="blue barrel")
+    assert edited.conflict is None and edited.written is not None
+    await eventually(
+        lambda: at_analyst.get(oid).value.title == "blue barrel",  # type: ignore[union-attr]
+        what="the commander's edit at the analyst",
+    )
+    saved = at_analyst.update(oid, notes="leaking", hazard=True, context=opened.context)
+    assert saved.conflict is not None and len(saved.versions) == 2
+    assert [v.author for v in saved.unseen] == [commander.node_id]
+    mine = next(v for v in saved.versions if v.dot == saved.written)
+    theirs = saved.unseen[0].value
+    assert mine.value is not None and theirs is not None
+    assert (mine.value.notes, mine.value.hazard) == ("leaking", True)
+    assert (theirs.title, theirs.notes, theirs.hazard) == ("blue barrel", "by the door", False)
+
+    def both_kept(db: ObjectDatabase) -> bool:
+        obj = db.get(oid)
+        return obj is not None and {v.dot for v in obj.versions} == {
+            saved.written,
+            edited.written,
+        }
+
+    await eventually(lambda: both_kept(at_commander) and both_kept(at_analyst), what="both")
+    # A blind update over the conflict is still refused; one from a read of both resolves.
+    with pytest.raises(ConflictError):
+        at_commander.update(oid, notes="overwrite")
+    conflict = at_commander.get(oid)
+    assert conflict is not None
+    resolved = at_commander.resolve(oid, {"notes": "leaking"}, context=conflict.context)
+    assert resolved.conflict is None and resolved.unseen == ()
+    await eventually(
+        lambda: all(
+            (obj := db.get(oid)) is not None and obj.conflict is None
+            for db in (at_commander, at_analyst)
+        ),
+        what="one version on both",
+    )
+
+
+async def test_a_resolution_keeps_a_version_that_arrived_after_it_was_shown(
+    net: Net, start_node: StartNode
+) -> None:
+    a = await start_node(net, "a")
+    b = await start_node(net, "b")
+    db_a, db_b = ObjectDatabase(a), ObjectDatabase(b)
+    oid = db_a.create("crate").object_id
+    await eventually(lambda: db_b.get(oid) is not None, what="the object at b")
+    read_a, read_b = db_a.get(oid), db_b.get(oid)
+    assert read_a is not None and read_b is not None
+    db_a.update(oid, title="crate A", context=read_a.context)
+    db_b.update(oid, title="crate B", context=read_b.context)
+    await eventually(lambda: db_a.conflicts() and db_b.conflicts(), what="the conflict")
+    shown = db_a.get(oid)  # the conflict view opens with these two versions
+    assert shown is not None and len(shown.versions) == 2
+    third = db_b.resolve(oid, {"title": "crate B2"})  # b resolves meanwhile, unseen by a
+    await eventually(
+        lambda: third.written in {v.dot for v in db_a.get(oid).versions},  # type: ignore[union-attr]
+        what="b's resolution at a",
+    )
+    kept = db_a.resolve(oid, shown.versions[0], context=shown.context)
+    assert [v.dot for v in kept.unseen] == [third.written]
+    assert kept.conflict is not None and len(kept.versions) == 2

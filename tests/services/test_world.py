@@ -164,3 +164,56 @@ async def test_a_concurrent_set_and_clear_of_an_alert_leaves_it_raised(
     assert entry.winner.value is not None and entry.winner.value["active"] is False
     assert WorldModel(commander).clear_all_alerts() == [op_id]  # a clear that has seen both
     await eventually(lambda: WorldModel(operator).alerts() == {}, what="the clear at the operator")
+
+
+async def test_read_modify_writes_keep_what_arrived_after_the_read(make_node: MakeNode) -> None:
+    """Clearing the alerts shown, changing a POI shown, taking command as shown: a version
+    that arrived after the read stays as a sibling instead of being overwritten unseen."""
+    commander = WorldModel(await make_node("commander"))
+    operator = WorldModel(await make_node("operator"))
+    operator.start_alert("stuck")
+    commander.add_poi(1.0, 2.0, "door", poi_id="p1")
+    alerts_key = o.alert_key(operator.node_id)
+    await eventually(lambda: commander.alert(operator.node_id) is not None, what="the alert")
+    await eventually(lambda: operator.poi("p1") is not None, what="the POI")
+    shown_alerts = {operator.node_id: commander.context(o.ALERTS, alerts_key)}
+    shown_poi = commander.context(o.POIS, o.poi_key("p1"))
+    # Meanwhile the operator clears and raises a new alert, and marks the POI visited.
+    operator.clear_alert()
+    operator.start_alert("battery low")
+    operator.set_poi_status("p1", "visited")
+    await eventually(
+        lambda: (a := commander.alert(operator.node_id)) is not None and a.reason == "battery low",
+        what="the new alert at the commander",
+    )
+    await eventually(
+        lambda: commander.poi("p1").status == "visited",  # type: ignore[union-attr]
+        what="the POI visited",
+    )
+    assert commander.clear_all_alerts(shown_alerts) == [operator.node_id]
+    alert = commander.alert(operator.node_id)
+    assert alert is not None and alert.active and alert.reason == "battery low"  # still raised
+    commander.remove_poi("p1", context=shown_poi)
+    statuses = sorted(p.status for p in commander.read_all(o.POIS, o.poi_key("p1"), o.Poi))
+    assert statuses == ["removed", "visited"]  # both kept: a conflict to see, not a lost edit
+    # Without a context, a helper changes what it reads now.
+    assert commander.clear_all_alerts() == [operator.node_id]
+    assert not commander.alert(operator.node_id).active  # type: ignore[union-attr]
+    commander.remove_poi("p1")
+    assert [p.status for p in commander.read_all(o.POIS, o.poi_key("p1"), o.Poi)] == ["removed"]
+
+
+async def test_two_commanders_taking_command_concurrently_both_show(make_node: MakeNode) -> None:
+    first = WorldModel(await make_node("commander-1"))
+    second = WorldModel(await make_node("commander-2"))
+    first.release_command()
+    await eventually(lambda: second.command_holder() is not None, what="the holder key")
+    seen = second.context(o.OPERATION, o.COMMAND_KEY)
+    first.assume_command()
+    await eventually(
+        lambda: second.command_holder().holder == first.node_id,  # type: ignore[union-attr]
+        what="the first commander's command",
+    )
+    second.assume_command(context=seen)
+    holders = {h.holder for h in second.read_all(o.OPERATION, o.COMMAND_KEY, o.CommandHolder)}
+    assert holders == {first.node_id, second.node_id}

@@ -319,9 +319,8 @@ def test_any_order_yields_exactly_the_maximal_versions(case):
         for key, dots in expected_maximal(versions).items():
             assert held(s, key) == dots
             entry = s.get(key)
-            assert [v.rank for v in entry.versions] == sorted(
-                (v.rank for v in entry.versions), reverse=True
-            )
+            order = [v.precedence for v in entry.versions]  # live first, then by rank
+            assert order == sorted(order, reverse=True)
         assert s.knowledge == Knowledge.of_dots(v.dot for v in versions)
         results.append(state(s))
     assert results[0] == results[1]
@@ -598,3 +597,19 @@ def test_winner_only_write_with_a_stale_context_follows_the_rank():
         other.apply(rec("a", counter, {"a": counter - 1} if counter > 1 else None))
     other.apply(r)
     assert held(other) == {Dot("a", 4)}  # the same on every replica
+
+
+def test_a_live_sibling_wins_over_a_concurrent_tombstone_that_outranks_it():
+    """A delete made from a stale read must not hide the edit it did not see."""
+    s = store()
+    s.apply(rec("a", 1))
+    stale = s.get("/k")
+    assert stale is not None
+    s.apply(rec("b", 1, {"a": 1}, value={"edit": "b"}))
+    s.apply(rec("c", 5, key="/other"))  # history elsewhere: the tombstone will outrank b:1
+    tomb = s.delete("/k", stale.context.merge(VersionVector({"c": 5})))
+    assert tomb is not None and tomb.rank > rec("b", 1, {"a": 1}).rank
+    entry = s.get("/k")
+    assert entry is not None and entry.conflict and not entry.deleted
+    assert entry.winner.dot == Dot("b", 1) and entry.value == {"edit": "b"}
+    assert entry.versions[1] == tomb

@@ -47,6 +47,8 @@ class ObjectActions:
     act: Any  # RoleScreen.act
     query_one: Any  # Screen.query_one
     notify: Any  # Screen.notify
+    say: Any  # RoleScreen.say
+    action_tab: Any  # the role's tab switch: "objects" shows the stored objects
 
     def action_resolve(self) -> None:
         """The selected object's concurrent versions, in the conflict view."""
@@ -72,9 +74,10 @@ class ObjectActions:
 
         def save(edit: ObjectEdit) -> bool:
             try:
-                self.session.update_object(
-                    object_id, title=edit.title, notes=edit.notes, hazard=edit.hazard
-                )
+                saved = self.session.update_object(
+                    object_id, title=edit.title, notes=edit.notes, hazard=edit.hazard,
+                    context=obj.context,  # the object as the editor showed it when it opened
+                )  # fmt: skip
             except ObjectInConflict as exc:
                 self.app.notify(str(exc), title="Edited elsewhere too", severity="warning")
                 if exc.obj is not None:
@@ -83,20 +86,46 @@ class ObjectActions:
             except (ActionError, WmdsError) as exc:  # shown; the editor stays open
                 self.app.notify(str(exc), title="Not saved", severity="error")
                 return False
-            self.app.notify(f"saved “{edit.title}”", timeout=3)
+            self.saved_object(saved, f"saved “{edit.title}”")
             return True
 
         self.app.push_screen(ObjectEditor(obj, shot, image, save))
 
     def open_conflict(self, obj: StoredObject) -> None:
         def resolve(choose: str | None, merge: Mapping[str, Any] | None) -> bool:
-            done = self.act(
-                lambda: self.session.resolve_object(obj.object_id, choose=choose, merge=merge),
-                "conflict resolved",
+            saved = self.act(
+                lambda: self.session.resolve_object(
+                    obj.object_id, choose=choose, merge=merge, context=obj.context
+                )  # supersedes exactly the versions the view showed
             )
-            return done is not None
+            if saved is None:
+                return False
+            self.saved_object(saved, f"conflict resolved: {len(obj.versions)} versions made one")
+            return True
 
         self.app.push_screen(ConflictView(obj, resolve))
+
+    def saved_object(self, saved: StoredObject, done: str) -> None:
+        """Say a save is done, or, when someone changed the object meanwhile, that both
+        versions are kept and how to compare them (the object is selected for ``c``)."""
+        if not saved.unseen:
+            self.app.notify(done, timeout=3)
+            self.say(done, "ok")
+            return
+        who = ", ".join(dict.fromkeys(v.author_name for v in saved.unseen))
+        message = (
+            f"saved; {who} changed it meanwhile: {len(saved.versions)} versions, press c to compare"
+        )
+        self.app.notify(message, title="Edited meanwhile", severity="warning", timeout=10)
+        self.say(message, "warning")
+        self.show_object(saved.object_id)
+
+    def show_object(self, object_id: str) -> None:
+        """Show the stored objects with `object_id` selected, for ``c``."""
+        self.action_tab("objects")
+        table = self.query_one(ObjectsTable)
+        table.show(self.session.objects())
+        table.select_key(object_id)
 
     def notify_missing(self, message: str) -> None:
         self.app.notify(message, severity="warning")
@@ -215,7 +244,10 @@ class CommanderScreen(ObjectActions, RoleScreen):
         self.refresh_indicator()
 
     def action_clear_all_alerts(self) -> None:
-        self.act(self.session.clear_all_alerts, lambda c: f"{len(c)} alert(s) cleared")
+        shown = self.query_one(NodeList).shown  # an alert raised since stays raised
+        self.act(
+            lambda: self.session.clear_all_alerts(shown), lambda c: f"{len(c)} alert(s) cleared"
+        )
         self.refresh_nodes()
 
     def action_designate_poi(self) -> None:
@@ -248,9 +280,10 @@ class CommanderScreen(ObjectActions, RoleScreen):
         if poi_id is None:
             self.notify("no POI selected (1 shows the list)", severity="warning")
             return
-        poi = self.session.poi(poi_id)
+        poi = self.query_one(PoiList).shown.get(poi_id)  # as shown: a later edit is kept
         number = poi.number if poi is not None else "?"
-        self.act(lambda: self.session.remove_poi(poi_id), f"POI {number} removed")
+        context = poi.context if poi is not None else None
+        self.act(lambda: self.session.remove_poi(poi_id, context), f"POI {number} removed")
         self.refresh_pois()
         self.refresh_markers()
 

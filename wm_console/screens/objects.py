@@ -1,7 +1,11 @@
 """`ObjectEditor` (an object of interest: image, title, notes, hazard checkbox, Store/Save) and
 `ConflictView` (an object's concurrent versions side by side with their authors: keep one, or
 merge them). Both hand what the person chose to the role screen's callback, which calls the
-session; they stay open when it refuses (the callback has said why)."""
+session; they stay open when it refuses (the callback has said why).
+
+The object each was opened with carries the context of that read: the callback saves over
+exactly what the screen showed. The conflict view also says, while it is open, when a version
+arrives that it does not show (it will stay after the resolution)."""
 
 from __future__ import annotations
 
@@ -17,8 +21,9 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.widgets import Button, Checkbox, Footer, Input, Label, Static, TextArea
 
-from wm_console.screens.common import ConsoleScreen
-from wm_console.services import SnapshotView, StoredObject
+from wm_console.screens.common import ConsoleScreen, app_session
+from wm_console.services import ObjectsChanged, SnapshotView, StoredObject
+from wm_console.widgets.events import WorldChanged
 from wm_console.widgets.image import ImageView
 from wm_console.widgets.indicator import OperationIndicator
 from wm_console.widgets.tables import clock
@@ -164,6 +169,9 @@ class ConflictView(ConsoleScreen[None]):
                 ),
                 id="conflict-title",
             )
+            arrived = Static(id="conflict-arrived")
+            arrived.display = False  # until a version arrives that this view does not show
+            yield arrived
             with Horizontal(id="versions"):
                 for i, v in enumerate(obj.versions):
                     with Vertical(classes="version"):
@@ -192,6 +200,30 @@ class ConflictView(ConsoleScreen[None]):
                 yield Checkbox("Hazard", merge["hazard"], id="merge-hazard")
                 yield Button("Save merge", variant="primary", id="merge")
         yield Footer()
+
+    def on_world_changed(self, message: WorldChanged) -> None:
+        notice = message.notice
+        if isinstance(notice, ObjectsChanged) and self.obj.object_id in notice.objects:
+            session = app_session(self)
+            if session is not None:
+                self.arrived(session.object(self.obj.object_id))
+
+    def arrived(self, now: StoredObject | None) -> None:
+        """Say which versions are held now that this view does not show (they stay)."""
+        shown = {v.dot for v in self.obj.versions}
+        new = [v for v in now.versions if v.dot not in shown] if now is not None else []
+        line = self.query_one("#conflict-arrived", Static)
+        line.display = bool(new)
+        if not new:
+            return
+        who = ", ".join(dict.fromkeys(v.author_name for v in new))
+        line.update(
+            Text(
+                f"⚠ {who} changed it after this view opened: that version is not shown here"
+                " and stays after you choose (Esc, then c, shows every version).",
+                style="bold red",
+            )
+        )
 
     def action_keep(self, index: int) -> None:
         versions = self.obj.versions

@@ -20,6 +20,8 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from wmds.core.vclock import EMPTY, VersionVector
+
 ConsoleRole = Literal["commander", "operator", "analyst"]
 ROLES: tuple[ConsoleRole, ...] = ("commander", "operator", "analyst")
 EXCERPT_MAX = 60  # characters of notes shown in a table
@@ -70,6 +72,8 @@ class NodeStatus:
     behind: int = 0  # about this many updates behind, summed over topics
     robot_kind: str = ""
     pose: Pose | None = None
+    # What this view read of the node's alert: clearing it clears exactly that.
+    alert_context: VersionVector = field(default=EMPTY, compare=False, repr=False)
 
     @property
     def is_robot(self) -> bool:
@@ -123,6 +127,8 @@ class Poi:
     designated_by_name: str
     distance: float | None = None  # metres to the robot the list was sorted for
     coverage: float | None = None  # fraction of known map cells around it (None: no map)
+    # What this view read of the POI: a change made from it supersedes exactly that.
+    context: VersionVector = field(default=EMPTY, compare=False, repr=False)
 
 
 # -- objects, snapshots ------------------------------------------------------------------------
@@ -163,6 +169,17 @@ class StoredObject:
     created_by: str = ""
     conflict: bool = False
     versions: tuple[ObjectVersionView, ...] = ()
+    # What this view read: an edit or resolution made from it supersedes exactly these
+    # versions (a version written meanwhile stays, as a conflict to resolve).
+    context: VersionVector = field(default=EMPTY, compare=False, repr=False)
+    written: str = ""  # returned by a save: the dot of the version it wrote
+
+    @property
+    def unseen(self) -> tuple[ObjectVersionView, ...]:
+        """After a save: the versions its writer had not read (changed meanwhile)."""
+        if not self.written:
+            return ()
+        return tuple(v for v in self.versions if v.dot != self.written)
 
 
 @dataclass(frozen=True, slots=True)

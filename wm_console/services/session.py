@@ -31,6 +31,7 @@ import math
 import re
 import secrets
 from collections.abc import Callable, Iterable, Mapping
+from dataclasses import replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -66,6 +67,7 @@ from wm_console.services.models import (
     excerpt,
 )
 from wmds.core.events import KeyChanged
+from wmds.core.vclock import EMPTY, VersionVector
 from wmds.services import objects as odb
 from wmds.services import ontology as o
 from wmds.services.grid import GridSubscriber, GridUpdate
@@ -405,7 +407,8 @@ class ConsoleSession:
     def nodes(self) -> list[NodeStatus]:
         """Every node of the team known here (its info, a peer's beacon, or this node)."""
         team = self.world.team()
-        alerts = self.world.alerts(active_only=False)
+        alerts_seen = self.world.alerts_seen(active_only=False)
+        alerts = {node: seen.value for node, seen in alerts_seen.items()}
         locations = self.world.locations()
         peers = {peer.node_id: peer for peer in self._peers()}
         found = []
@@ -434,6 +437,9 @@ class ConsoleSession:
                     behind=sum(s.behind for s in sync),
                     robot_kind=info.robot_kind if info is not None else "",
                     pose=_pose(locations.get(node_id)),
+                    alert_context=(
+                        alerts_seen[node_id].context if node_id in alerts_seen else EMPTY
+                    ),
                 )
             )
         return sorted(found, key=lambda n: (not n.is_self, n.name.lower(), n.node_id))
@@ -476,7 +482,8 @@ class ConsoleSession:
         by creation time for the ids this console makes (``poi-<ms>-<hex>``), then by id: the
         same on every node holding the same POIs.
         """
-        held = self.world.pois(include_removed=True)
+        seen = self.world.pois_seen(include_removed=True)
+        held = {pid: read.value for pid, read in seen.items()}
         numbers = {pid: n for n, pid in enumerate(sorted(held, key=_poi_order), start=1)}
         origin = self._robot_location(robot)
         names = self._names()
@@ -498,6 +505,7 @@ class ConsoleSession:
                     designated_by_name=names.get(poi.designated_by, poi.designated_by),
                     distance=distance,
                     coverage=None if grid is None else _coverage(grid, poi.x, poi.y),
+                    context=seen[pid].context,
                 )
             )
         return sorted(found, key=lambda p: (p.distance is None, p.distance or 0.0, p.number))
@@ -590,10 +598,15 @@ class ConsoleSession:
         self._do(self.world.release_command)
         return self.operation()
 
-    def clear_all_alerts(self) -> list[str]:
-        """Clear every active alert; returns the node ids cleared."""
+    def clear_all_alerts(self, shown: Iterable[NodeStatus] | None = None) -> list[str]:
+        """Clear every active alert; returns the node ids cleared. With `shown` (the nodes
+        as the screen showed them), exactly the alerts shown are cleared: one raised after
+        the screen was drawn stays raised."""
         self._require("clear_all_alerts")
-        return self._do(self.world.clear_all_alerts)
+        if shown is None:
+            return self._do(self.world.clear_all_alerts)
+        seen = {n.node_id: n.alert_context for n in shown if n.alert_active}
+        return self._do(lambda: self.world.clear_all_alerts(seen))
 
     def start_operation(self) -> OperationView:
         self._require("start_operation")
@@ -613,11 +626,13 @@ class ConsoleSession:
         assert poi is not None
         return poi
 
-    def remove_poi(self, poi_id: str) -> None:
+    def remove_poi(self, poi_id: str, context: VersionVector | None = None) -> None:
+        """Remove a POI: the versions `context` covers (a `Poi.context`: the POI as shown),
+        or as held now. An edit made after stays, as a sibling."""
         self._require("remove_poi")
         if self.world.poi(poi_id) is None:
             raise ActionFailed(f"no POI {poi_id!r} is held here")
-        self._do(lambda: self.world.remove_poi(poi_id))
+        self._do(lambda: self.world.remove_poi(poi_id, context=context))
 
     def store_object_from_snapshot(
         self, snapshot_id: str, title: str, notes: str = "", hazard: bool = False
@@ -686,28 +701,33 @@ class ConsoleSession:
 
     def update_object(
         self, object_id: str, *, title: str | None = None, notes: str | None = None,
-        hazard: bool | None = None,
+        hazard: bool | None = None, context: VersionVector | None = None,
     ) -> StoredObject:  # fmt: skip
-        """Edit an object; `ObjectInConflict` if it holds concurrent versions."""
+        """Edit the object as read with `context` (a `StoredObject.context`: the object as the
+        editor showed it when it opened; without one, as held now). An edit made meanwhile
+        by someone else is kept: the object returned then holds both (`unseen` names it).
+        `ObjectInConflict` if what was read holds concurrent versions."""
         self._require("update_object")
         if title is not None and not title.strip():
             raise ActionFailed("an object of interest needs a title")
         try:
-            self.objects_db.update(object_id, title=title, notes=notes, hazard=hazard)
+            saved = self.objects_db.update(
+                object_id, title=title, notes=notes, hazard=hazard, context=context
+            )
         except odb.ConflictError as exc:
             raise ObjectInConflict(str(exc), self.object(object_id)) from None
         except (odb.ObjectError, o.OntologyError) as exc:
             raise ActionFailed(str(exc)) from None
-        view = self.object(object_id)
-        assert view is not None
-        return view
+        return self._saved_view(saved)
 
     def resolve_object(
         self, object_id: str, *, choose: str | None = None,
-        merge: Mapping[str, Any] | None = None,
+        merge: Mapping[str, Any] | None = None, context: VersionVector | None = None,
     ) -> StoredObject:  # fmt: skip
         """End a conflict: keep the version whose `dot` is `choose`, or write `merge` (fields
-        on top of the winning version). Supersedes every version held."""
+        on top of the winning version). Supersedes the versions `context` covers (the
+        `StoredObject.context` of the versions shown; without one, every version held): a
+        version that arrived after stays, and the object returned names it (`unseen`)."""
         self._require("resolve_object")
         if (choose is None) == (merge is None):
             raise ActionFailed("pick one version (choose) or give merged fields (merge)")
@@ -718,18 +738,24 @@ class ConsoleSession:
         if choose is not None:
             version = next((v for v in current.versions if str(v.dot) == choose), None)
             if version is None:
-                raise ActionFailed(f"object {object_id!r} has no version {choose!r} any more")
+                raise ActionFailed(
+                    f"the version you chose of object {object_id!r} was replaced meanwhile by a"
+                    " newer edit: Esc, then c, shows the versions held now"
+                )
             chosen = version
         else:
             assert merge is not None
             chosen = merge
         try:
-            self.objects_db.resolve(object_id, chosen)
+            saved = self.objects_db.resolve(object_id, chosen, context=context)
         except (odb.ObjectError, o.OntologyError, ValueError) as exc:
             raise ActionFailed(str(exc)) from None
-        view = self.object(object_id)
-        assert view is not None
-        return view
+        return self._saved_view(saved)
+
+    def _saved_view(self, saved: odb.StoredObject) -> StoredObject:
+        view = _object_view(saved, self._names(), self._snapshot_times())
+        assert view is not None  # a save writes a live version
+        return replace(view, written="" if saved.written is None else str(saved.written))
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -900,4 +926,5 @@ def _object_view(
         created_by=value.created_by,
         conflict=obj.conflict is not None,
         versions=versions,
+        context=obj.context,
     )

@@ -8,7 +8,7 @@ from textual.widgets import Static
 
 
 class StatusLine(Static):
-    """A one-line message with a severity (``-prompt``, ``-ok``, ``-error`` classes)."""
+    """A one-line message with a severity (``-prompt``, ``-ok``, ``-warning``, ``-error``)."""
 
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
@@ -16,7 +16,7 @@ class StatusLine(Static):
 
     def say(self, message: str, kind: str = "info") -> None:
         self.message = message
-        for name in ("-prompt", "-ok", "-error"):
+        for name in ("-prompt", "-ok", "-warning", "-error"):
             self.remove_class(name)
         if kind != "info":
             self.add_class(f"-{kind}")

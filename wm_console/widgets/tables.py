@@ -4,7 +4,7 @@ a list of view models and posts a past-tense message naming the row the person c
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from rich.text import Text
 from textual.message import Message
@@ -101,8 +101,10 @@ class NodeList(ModelTable):
     last heard, caught up (``yes`` or ``-N`` updates behind), the alert's reason."""
 
     COLUMNS = ("Node", "Alert", "Role", "Heard", "Sync", "Reason")
+    shown: tuple[NodeStatus, ...] = ()  # as last shown: "clear all" clears these alerts
 
     def show(self, nodes: Sequence[NodeStatus]) -> None:
+        self.shown = tuple(nodes)
         rows = []
         for n in nodes:
             style = "bold white on red" if n.alert_active else ("bold" if n.is_self else "")
@@ -128,8 +130,10 @@ class PoiList(ModelTable):
     """POIs with their number, label, distance to the robot and map coverage around them."""
 
     COLUMNS = ("#", "Label", "Dist", "Map")
+    shown: Mapping[str, Poi] = {}  # as last shown, by id (replaced, never changed)
 
     def show(self, pois: Sequence[Poi]) -> None:
+        self.shown = {p.poi_id: p for p in pois}
         rows = []
         for p in pois:
             dist = "-" if p.distance is None else f"{p.distance:.1f}m"

@@ -15,13 +15,20 @@ import json
 from collections.abc import AsyncIterator, Mapping
 from typing import Annotated, Any
 
-from fastapi import Body, FastAPI, Path, Query, Request
+from fastapi import Body, FastAPI, Header, Path, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from wmds.aio import Node, PeerStatus, TopicHandle, Watch
+from wmds.api.context_token import (
+    HEADER,
+    TOKEN_MAX,
+    ContextTokenError,
+    context_token,
+    parse_context_token,
+)
 from wmds.api.models import (
     TOPIC_PATTERN,
     ErrorBody,
@@ -32,9 +39,15 @@ from wmds.api.models import (
     TopicsBody,
     WatchEvent,
 )
-from wmds.api.paths import API_PREFIX
+from wmds.api.paths import API_PREFIX, KEEPALIVE_S
 from wmds.api.values import from_json, to_json
-from wmds.core.errors import LimitError, NotSubscribedError, ValidationError, WmdsError
+from wmds.core.errors import (
+    ContextError,
+    LimitError,
+    NotSubscribedError,
+    ValidationError,
+    WmdsError,
+)
 from wmds.core.events import KeyChanged
 from wmds.core.ids import (
     KEY_DEPTH_MAX,
@@ -45,9 +58,9 @@ from wmds.core.ids import (
     check_topic,
 )
 from wmds.core.record import Entry, Record
+from wmds.core.vclock import VersionVector
 from wmds.security.seal import INSECURE_WARNING
 
-KEEPALIVE_S = 15.0  # seconds between two keep-alive comments of an idle watch stream
 BODY_LIMIT = 12 * 1024 * 1024  # bytes: a 4 MiB value of bytes in base64, with room to spare
 
 DESCRIPTION = """\
@@ -61,8 +74,19 @@ replication to the team happens in the background.
 * **Values** are JSON objects. Bytes inside a value travel as `{"$bytes": "<base64>"}`
   (standard alphabet, padded) in both directions, so `$bytes` is a reserved field name.
 * **Concurrent writes** are kept as siblings: every read returns the winner (`value`, `dot`)
-  and all versions held (`siblings`). A write supersedes every sibling this node holds.
-* **Errors** are 4xx answers with a body `{"error": "what is wrong"}`.
+  and all versions held (`siblings`).
+* **Contexts**: a read returns the causal context of what it saw, as the response header
+  `WM-Context` and the body field `context` (an opaque, URL-safe token, bound to its item).
+  Send it back with the write you made from that read (`PUT` or `DELETE`, header
+  `WM-Context`): the write supersedes exactly the versions you read, and any version written
+  meanwhile stays as a sibling, so no edit is lost unseen. The answer of a write is the item
+  as it now stands, and `written`, the dot of the version it wrote: more than one sibling
+  means someone else changed it meanwhile. A `404`
+  for a key carries the context too (of its tombstones, or empty), so that a write after it
+  keeps a concurrent one. A write without the header is *blind*: it supersedes every version
+  this node holds (right for values that depend on nothing read, such as a position).
+* **Errors** are 4xx answers with a body `{"error": "what is wrong"}`; a malformed or
+  foreign `WM-Context` is a `400`.
 """
 
 
@@ -78,6 +102,11 @@ def sibling_json(record: Record) -> dict[str, Any]:
     return {"value": value, "dot": dot_text(record), "tombstone": record.value is None}
 
 
+def token_of(topic: str, key: str, entry: Entry | None) -> str:
+    """The `WM-Context` token of a read of `key` that returned `entry` (None: nothing)."""
+    return context_token(topic, key, entry.context if entry is not None else VersionVector())
+
+
 def item_json(entry: Entry) -> dict[str, Any]:
     winner = entry.versions[0]
     return {
@@ -87,6 +116,7 @@ def item_json(entry: Entry) -> dict[str, Any]:
         "dot": dot_text(winner),
         "tombstone": winner.value is None,
         "siblings": [sibling_json(version) for version in entry.versions],
+        "context": token_of(entry.topic, entry.key, entry),
     }
 
 
@@ -102,6 +132,7 @@ def change_json(change: KeyChanged) -> dict[str, Any]:
         "deleted": all(version.value is None for version in versions),
         "siblings": [sibling_json(version) for version in versions],
         "local": bool(change.local),
+        "context": token_of(change.topic, change.key, entry),
     }
 
 
@@ -195,6 +226,9 @@ def install_error_handlers(app: FastAPI) -> None:
     async def on_limit(request: Request, exc: Exception) -> JSONResponse:
         return error(413, str(exc))
 
+    async def on_context(request: Request, exc: Exception) -> JSONResponse:
+        return error(400, str(exc))
+
     async def on_validation(request: Request, exc: Exception) -> JSONResponse:
         return error(422, str(exc))
 
@@ -208,6 +242,8 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, on_request_validation)
     app.add_exception_handler(HTTPException, on_http)
     app.add_exception_handler(LimitError, on_limit)
+    app.add_exception_handler(ContextError, on_context)
+    app.add_exception_handler(ContextTokenError, on_context)
     app.add_exception_handler(ValidationError, on_validation)
     app.add_exception_handler(NotSubscribedError, on_not_subscribed)
     app.add_exception_handler(WmdsError, on_wmds)
@@ -287,7 +323,38 @@ PrefixParam = Annotated[
     ),
 ]
 
+TOKEN_PATTERN = r"^[A-Za-z0-9_-]+$"  # base64url without padding (wmds.api.context_token)
+
+
+def _token_schema(schema: dict[str, Any]) -> None:
+    """The request header's schema: a string (absent when blind), never null."""
+    schema.pop("anyOf", None)
+    schema.update(type="string", pattern=TOKEN_PATTERN, maxLength=TOKEN_MAX)
+
+
+ContextHeader = Annotated[
+    str | None,
+    Header(
+        alias=HEADER,
+        description="The context token of the read this write was made from (the"
+        f" {HEADER} header or `context` field a GET returned): the write supersedes exactly"
+        " the versions that read saw. Without it the write is blind and supersedes every"
+        " version this node holds.",
+        json_schema_extra=_token_schema,
+    ),
+]
+# The `WM-Context` header of an answer: the context of what it shows, for the next write.
+CONTEXT_HEADERS: dict[str, Any] = {
+    HEADER: {
+        "description": "The context token of the item as this answer shows it (the same as"
+        " the body's `context`): send it back with a write made from it.",
+        "schema": {"type": "string", "pattern": TOKEN_PATTERN},
+        "required": True,
+    }
+}
+
 ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorBody, "description": f"The {HEADER} token is malformed or foreign."},
     404: {"model": ErrorBody, "description": "Not found (no such key, topic or route)."},
     409: {"model": ErrorBody, "description": "The topic is not subscribed: subscribe first."},
     413: {"model": ErrorBody, "description": "The value or body is larger than allowed."},
@@ -297,6 +364,17 @@ ERRORS: dict[int | str, dict[str, Any]] = {
 
 def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: ERRORS[code] for code in codes}
+
+
+def _item_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The answers of an item route: 200 and a 404 for the key carry `WM-Context` (a 404
+    for a topic not held does not, hence not required there)."""
+    responses: dict[int | str, dict[str, Any]] = {200: {"headers": CONTEXT_HEADERS}}
+    responses.update(_errors(*codes))
+    if 404 in codes:
+        optional = {HEADER: {**CONTEXT_HEADERS[HEADER], "required": False}}
+        responses[404] = {**responses[404], "headers": optional}
+    return responses
 
 
 def create_app(
@@ -331,12 +409,32 @@ def create_app(
         return node.topic(check_topic(topic))
 
     def present(topic: str, key: str) -> tuple[TopicHandle, str, Entry]:
+        """The item, or a 404 that carries the context of its tombstones (or the empty one)."""
         full = check_key("/" + key)
         topic_handle = handle(topic)
         entry = topic_handle.get(full)
         if entry is None or all(version.value is None for version in entry.versions):
-            raise HTTPException(404, f"key {full} is not held in topic {topic!r} (or deleted)")
+            raise HTTPException(
+                404,
+                f"key {full} is not held in topic {topic!r} (or deleted)",
+                headers={HEADER: token_of(topic, full, entry)},
+            )
         return topic_handle, full, entry
+
+    def written(
+        topic_handle: TopicHandle, record: Record | None, full: str, response: Response
+    ) -> dict[str, Any]:
+        """The answer of a write: the item as it now stands, with the context of it and the
+        dot of the version `record` this request wrote (`written`)."""
+        entry = topic_handle.get(full)
+        if entry is None:
+            if record is None:
+                raise HTTPException(404, f"key {full} is not held in topic {topic_handle.name!r}")
+            entry = Entry(record.topic, record.key, (record,))
+        body = item_json(entry)
+        body["written"] = None if record is None else dot_text(record)
+        response.headers[HEADER] = body["context"]
+        return body
 
     def topics_json() -> dict[str, Any]:
         return {"topics": sorted(node.topics), "subscribe_all": node.subscribes_all}
@@ -377,18 +475,21 @@ def create_app(
     @app.get(
         f"{API_PREFIX}/topics/{{topic}}/items/{{key:path}}",
         response_model=ItemBody,
-        responses=_errors(404, 422),
+        responses=_item_responses(404, 422),
         tags=["items"],
     )
-    async def get_item(topic: TopicParam, key: KeyParam) -> dict[str, Any]:
-        """The value of a key (the winner) and every version held (siblings)."""
+    async def get_item(topic: TopicParam, key: KeyParam, response: Response) -> dict[str, Any]:
+        """The value of a key (the winner), every version held (siblings), and the context
+        of this read (also as the `WM-Context` header), to send back with a write."""
         _, _, entry = present(topic, key)
-        return item_json(entry)
+        body = item_json(entry)
+        response.headers[HEADER] = body["context"]
+        return body
 
     @app.put(
         f"{API_PREFIX}/topics/{{topic}}/items/{{key:path}}",
         response_model=ItemBody,
-        responses=_errors(404, 409, 413, 422),
+        responses=_item_responses(400, 404, 409, 413, 422),
         tags=["items"],
     )
     async def put_item(
@@ -401,32 +502,37 @@ def create_app(
                 examples=[{"x": 1.5, "y": -3.0, "label": "door"}],
             ),
         ],
+        response: Response,
+        wm_context: ContextHeader = None,
     ) -> dict[str, Any]:
-        """Write a value; it supersedes every version of the key this node holds."""
+        """Write a value. With `WM-Context` it supersedes exactly the versions that read saw;
+        without, every version this node holds. The answer is the item as it now stands:
+        more than one sibling means someone changed it meanwhile (both are kept)."""
         full = check_key("/" + key)
+        context = parse_context_token(topic, full, wm_context) if wm_context is not None else None
         topic_handle = handle(topic)
-        record = topic_handle.put(full, from_json(value))
-        entry = topic_handle.get(full)
-        if entry is None:  # only if the write was superseded at once: show the write itself
-            entry = Entry(record.topic, record.key, (record,))
-        return item_json(entry)
+        record = topic_handle.put(full, from_json(value), context)
+        return written(topic_handle, record, full, response)
 
     @app.delete(
         f"{API_PREFIX}/topics/{{topic}}/items/{{key:path}}",
         response_model=ItemBody,
-        responses=_errors(404, 422),
+        responses=_item_responses(400, 404, 422),
         tags=["items"],
     )
-    async def delete_item(topic: TopicParam, key: KeyParam) -> dict[str, Any]:
-        """Delete a key (write a tombstone); answers the key's versions after the delete."""
-        topic_handle, full, _ = present(topic, key)
-        record = topic_handle.delete(full)
-        entry = topic_handle.get(full)
-        if entry is None:
-            if record is None:
-                raise HTTPException(404, f"key {full} is not held in topic {topic!r}")
-            entry = Entry(record.topic, record.key, (record,))
-        return item_json(entry)
+    async def delete_item(
+        topic: TopicParam, key: KeyParam, response: Response, wm_context: ContextHeader = None
+    ) -> dict[str, Any]:
+        """Delete a key (write a tombstone); answers the key's versions after the delete.
+        With `WM-Context` the tombstone supersedes exactly the versions that read saw (a
+        version written meanwhile stays live), and the key need not be held here."""
+        full = check_key("/" + key)
+        if wm_context is None:
+            topic_handle, full, _ = present(topic, key)
+            return written(topic_handle, topic_handle.delete(full), full, response)
+        context = parse_context_token(topic, full, wm_context)
+        topic_handle = handle(topic)
+        return written(topic_handle, topic_handle.delete(full, context), full, response)
 
     @app.get(
         f"{API_PREFIX}/topics/{{topic}}/watch",

@@ -17,14 +17,21 @@ What differs from an embedded node (`wmds.aio.Node`):
   from the event loop that serves the same node's API: the request would wait for a loop it
   blocks. Attaching to another process (the console's case) is fine; a slow node stalls the
   caller for at most `timeout` seconds.
-* **Records carry no causal context.** The API exposes each version's value and dot, not its
-  version vector, so the `Record` and `Entry` objects built here have an empty
-  `VersionVector` as context (`Record.rank` and `Entry.context` are not meaningful). The node
-  itself keeps the contexts: a write through the API supersedes every version it holds.
+* **Contexts travel as tokens.** A read (`get`, a watch event) decodes the API's ``context``
+  token into the entry's `read_context`, so ``entry.context`` is what that read saw, as with
+  an embedded node; `put` and `delete` send a given `context` back as the ``WM-Context``
+  header, so the write supersedes exactly the versions read and keeps any version written
+  meanwhile as a sibling (without a context the write is blind: it supersedes every version
+  the node holds). The API exposes each version's value and dot but not its own context, so
+  the `Record` objects built here have an empty `VersionVector` as context (`Record.rank`
+  is not meaningful); `put` returns the record of the version it wrote (the answer's
+  ``written`` dot), even when the write left a conflict.
 * **Deleted keys read as absent**: the API answers 404 for a key whose versions are all
-  tombstones, so `get` returns None for it, and `delete` of such a key returns None (a node's
-  own `TopicHandle.delete` would write one more tombstone). Tombstone *siblings* of a live key
-  are kept, as records whose value is None.
+  tombstones, so `get` returns None for it (a write after it is then blind, unless given a
+  context), and a blind `delete` of such a key returns None (a node's own
+  `TopicHandle.delete` would write one more tombstone); a `delete` with a context always
+  writes its tombstone. Tombstone *siblings* of a live key are kept, as records whose value
+  is None.
 * **Watches** (`RestWatch`) read the server-sent event stream of ``.../watch`` with an
   `httpx.AsyncClient` in a task of the caller's event loop. A dropped connection is retried
   with exponential backoff (logged on the ``wmds.api.client`` logger); after a reconnection
@@ -44,15 +51,15 @@ import contextlib
 import json
 import logging
 import threading
-from collections.abc import AsyncIterator, Iterator
-from typing import Any
+from collections.abc import AsyncIterator, Callable, Iterator
+from typing import Any, TypeVar
 from urllib.parse import quote
 
 import httpx
 
 from wmds.aio.watch import WATCH_MAXSIZE
-from wmds.api.app import KEEPALIVE_S
-from wmds.api.paths import API_PREFIX, item_path
+from wmds.api.context_token import HEADER, ContextTokenError, context_token, parse_context_token
+from wmds.api.paths import API_PREFIX, KEEPALIVE_S, item_path
 from wmds.api.values import from_json, to_json
 from wmds.core.dot import Dot
 from wmds.core.errors import NotSubscribedError, ValidationError, WmdsError
@@ -69,6 +76,7 @@ BACKOFF_MAX_S = 5.0  # longest wait between two reconnection attempts
 WATCH_READ_TIMEOUT_S = 3 * KEEPALIVE_S  # silence after which a watch stream counts as dropped
 
 _NO_CONTEXT = VersionVector()
+_T = TypeVar("_T")
 
 
 class RestStoreError(WmdsError):
@@ -84,7 +92,8 @@ class RestStoreError(WmdsError):
 
 
 class RestValidationError(RestStoreError, ValidationError):
-    """The node refused a topic, key, prefix or value (422), or found it too large (413)."""
+    """The node refused a topic, key, prefix or value (422), found it too large (413), or
+    refused a write's context (400: not one a read of this item returned)."""
 
 
 class RestNotSubscribedError(RestStoreError, NotSubscribedError):
@@ -117,13 +126,37 @@ def record_from_json(topic: str, key: str, version: dict[str, Any]) -> Record:
 
 
 def entry_from_json(item: dict[str, Any]) -> Entry | None:
-    """An item or watch event as an `Entry` (every sibling, winner first); None if empty."""
+    """An item or watch event as an `Entry` (every sibling, winner first) whose
+    `read_context` is the one its ``context`` token carries; None if it holds no version.
+    A token that does not decode raises `wmds.api.context_token.ContextTokenError`."""
     topic, key = item["topic"], item["key"]
     siblings = item.get("siblings") or []
     if not siblings and item.get("dot"):
         siblings = [{"value": item.get("value"), "dot": item["dot"]}]
     versions = tuple(record_from_json(topic, key, version) for version in siblings)
-    return Entry(topic, key, versions) if versions else None
+    if not versions:
+        return None
+    token = item.get("context")
+    context = parse_context_token(topic, key, token) if isinstance(token, str) else None
+    return Entry(topic, key, versions, read_context=context)
+
+
+def written_record(item: dict[str, Any], *, tombstone: bool = False) -> Record | None:
+    """The version a PUT or DELETE answer says the request wrote (its ``written`` dot) among
+    the item's siblings; else the answer's winner, or with `tombstone` its first tombstone
+    (None if it holds no version)."""
+    entry = entry_from_json(item)
+    if entry is None:
+        return None
+    written = item.get("written")
+    if isinstance(written, str):
+        dot = parse_dot(written)
+        for version in entry.versions:
+            if version.dot == dot:
+                return version
+    if tombstone:
+        return next((version for version in entry.versions if version.tombstone), entry.winner)
+    return entry.winner
 
 
 def change_from_json(event: dict[str, Any]) -> KeyChanged:
@@ -176,7 +209,7 @@ def _error_text(response: httpx.Response, url: str) -> str:
 def _refusal(response: httpx.Response, url: str) -> RestStoreError:
     status = response.status_code
     message = _error_text(response, url)
-    if status in (413, 422):
+    if status in (400, 413, 422):
         return RestValidationError(message, url=url, status=status)
     if status == 409 or (status == 404 and "is not subscribed" in message):
         return RestNotSubscribedError(message, url=url, status=status)
@@ -267,13 +300,19 @@ class RestStore:
             ) from None
 
     def request(
-        self, method: str, path: str, *, body: Any = None, params: dict[str, str] | None = None
+        self,
+        method: str,
+        path: str,
+        *,
+        body: Any = None,
+        params: dict[str, str] | None = None,
+        headers: dict[str, str] | None = None,
     ) -> Any:
         """One request; the answer's JSON, or `RestStoreError` (4xx with the API's text)."""
         if self._closed:
             raise RestStoreError(f"the client of node at {self.url} is closed", url=self.url)
         with self._transport():
-            response = self._http.request(method, path, json=body, params=params)
+            response = self._http.request(method, path, json=body, params=params, headers=headers)
         if response.status_code >= 400:
             raise _refusal(response, self.url)
         try:
@@ -354,34 +393,63 @@ class RestTopic:
     def _path(self, key: str) -> str:
         return item_path(self.name, _check(check_key, key, self.store.url))
 
-    def put(self, key: str, value: Value) -> Record:
-        """Write `value` at `key`; the written version as the node answers it."""
-        item = self.store.request("PUT", self._path(key), body=to_json(value))
-        return record_from_json(self.name, item["key"], item)
+    def _headers(self, key: str, context: VersionVector | None) -> dict[str, str] | None:
+        if context is None:
+            return None
+        return {HEADER: context_token(self.name, _check(check_key, key, self.store.url), context)}
 
-    def delete(self, key: str) -> Record | None:
-        """Write a tombstone for `key`; None when the node holds no live version of it."""
+    def _decoded(self, read: Callable[[], _T]) -> _T:
+        """`read()` of an answer; a context token that does not decode is a `RestStoreError`."""
         try:
-            item = self.store.request("DELETE", self._path(key))
+            return read()
+        except ContextTokenError as exc:
+            raise RestStoreError(
+                f"node at {self.store.url} answered a context that cannot be read: {exc}",
+                url=self.store.url,
+            ) from None
+
+    def put(self, key: str, value: Value, context: VersionVector | None = None) -> Record:
+        """Write `value` at `key`; the version written, as the node answers it.
+
+        With `context` (``get(key).context``) the write supersedes exactly the versions that
+        read returned, and a version written meanwhile stays as a sibling (then ``get``
+        shows both); without, it is blind and supersedes every version the node holds."""
+        item = self.store.request(
+            "PUT", self._path(key), body=to_json(value), headers=self._headers(key, context)
+        )
+        record = self._decoded(lambda: written_record(item))
+        if record is None:
+            raise RestStoreError(
+                f"node at {self.store.url} answered a write of {key} with no version",
+                url=self.store.url,
+            )
+        return record
+
+    def delete(self, key: str, context: VersionVector | None = None) -> Record | None:
+        """Write a tombstone for `key`: the tombstone written. With `context` it supersedes
+        exactly what that read returned (a version written meanwhile stays live) and is
+        written even if the node holds no version of `key`; without, it supersedes every
+        version held, and None is returned when the node holds no live version."""
+        try:
+            item = self.store.request(
+                "DELETE", self._path(key), headers=self._headers(key, context)
+            )
         except RestStoreError as exc:
             if exc.status == 404 and not isinstance(exc, RestNotSubscribedError):
                 return None
             raise
-        entry = entry_from_json(item)
-        if entry is None:
-            return None
-        tombstones = [version for version in entry.versions if version.value is None]
-        return tombstones[0] if tombstones else entry.winner
+        return self._decoded(lambda: written_record(item, tombstone=True))
 
     def get(self, key: str) -> Entry | None:
-        """Every version held of `key` (winner first); None if absent or deleted."""
+        """Every version held of `key` (winner first), with the `context` of this read;
+        None if absent or deleted."""
         try:
             item = self.store.request("GET", self._path(key))
         except RestStoreError as exc:
             if exc.status == 404 and not isinstance(exc, RestNotSubscribedError):
                 return None
             raise
-        return entry_from_json(item)
+        return self._decoded(lambda: entry_from_json(item))
 
     def keys(self, prefix: str = "/") -> list[str]:
         prefix = _check(check_prefix, prefix, self.store.url)

@@ -14,6 +14,10 @@ from wmds.core.ids import TOPIC_MAX
 TOPIC_PATTERN = r"^[a-z][a-z0-9._-]*$"  # wmds.core.ids.check_topic
 
 DOT_DESCRIPTION = "The write event that made this version: 'node-id:counter'."
+CONTEXT_DESCRIPTION = (
+    "The causal context of this read: an opaque, URL-safe token. Send it back as the"
+    " WM-Context header of the write made from what you read."
+)
 VALUE_DESCRIPTION = (
     'A JSON object; bytes inside it travel as {"$bytes": "<base64>"}. null for a tombstone.'
 )
@@ -78,6 +82,13 @@ class ItemBody(BaseModel):
     siblings: list[SiblingModel] = Field(
         description="Every version held, winner first; more than one means concurrent writes."
     )
+    context: str = Field(description=CONTEXT_DESCRIPTION)
+    written: str | None = Field(
+        default=None,
+        description="In the answer of a PUT or DELETE: the dot of the version this request"
+        " wrote (it may be one of several siblings, or superseded at once in a winner-only"
+        " topic); null in the answer of a GET.",
+    )
 
 
 class WatchEvent(BaseModel):
@@ -90,6 +101,7 @@ class WatchEvent(BaseModel):
     deleted: bool = Field(description="True when every version held is a tombstone.")
     siblings: list[SiblingModel]
     local: bool = Field(description="True for this node's own writes.")
+    context: str = Field(description=CONTEXT_DESCRIPTION)
 
 
 class SubscribeBody(BaseModel):

@@ -9,6 +9,7 @@ from __future__ import annotations
 from urllib.parse import quote
 
 API_PREFIX = "/api/v1"
+KEEPALIVE_S = 15.0  # seconds between two keep-alive comments of an idle watch stream
 
 
 def item_path(topic: str, key: str) -> str:

@@ -5,7 +5,14 @@ The public names are re-exported here; see docs/replication.md for how they fit 
 
 from wmds.core.config import ReplicaConfig
 from wmds.core.dot import Dot
-from wmds.core.errors import DecodeError, LimitError, NotSubscribedError, ValidationError, WmdsError
+from wmds.core.errors import (
+    ContextError,
+    DecodeError,
+    LimitError,
+    NotSubscribedError,
+    ValidationError,
+    WmdsError,
+)
 from wmds.core.events import Event, KeyChanged, PeerJoined, PeerLost, SyncFinished, TopicSubscribed
 from wmds.core.knowledge import Knowledge
 from wmds.core.record import Entry, Record
@@ -15,6 +22,7 @@ from wmds.core.vclock import Ordering, VersionVector
 
 __all__ = [
     "Changes",
+    "ContextError",
     "DecodeError",
     "Dot",
     "Entry",

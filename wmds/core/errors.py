@@ -11,6 +11,10 @@ class ValidationError(WmdsError, ValueError):
     """A node id, topic, key or value does not have the required form."""
 
 
+class ContextError(ValidationError):
+    """A write's causal context cannot be one a read returned (it names writes never made)."""
+
+
 class LimitError(ValidationError):
     """A value or message is larger than a configured limit."""
 

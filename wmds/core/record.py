@@ -45,10 +45,18 @@ class Record:
     def supersedes(self, other: Record) -> bool:
         return self.context.covers(other.dot)
 
+    @property
+    def precedence(self) -> tuple[bool, Rank]:
+        """The order of siblings in an `Entry`, winner first: live versions before
+        tombstones, each by rank. A delete never hides a concurrent edit it did not see; the
+        key still reads as in conflict until a write that read both settles it."""
+        return self.value is not None, self.rank
+
 
 @dataclass(frozen=True, slots=True)
 class Entry:
-    """What a replica holds for one key: the winner first, then the other siblings.
+    """What a replica holds for one key: the winner first, then the other siblings (in
+    `Record.precedence` order).
 
     `read_context` is set by the store that made the entry (`TopicStore.get`), compacted
     with what that store knows; without it `context` is computed from the versions.

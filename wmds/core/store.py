@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
 from wmds.core.dot import Dot
-from wmds.core.errors import ValidationError
+from wmds.core.errors import ContextError
 from wmds.core.ids import (
     Value,
     check_key,
@@ -124,7 +124,7 @@ class TopicStore:
 
     def _check_context(self, context: VersionVector | None) -> None:
         if context is not None and context.max_counter(self.origin) > self.counter:
-            raise ValidationError(
+            raise ContextError(
                 f"the context names write {self.origin}:{context.max_counter(self.origin)},"
                 f" which this node never made (its last is {self.origin}:{self.counter}):"
                 " a context must come from a read"
@@ -259,7 +259,7 @@ class TopicStore:
     def _hold(self, record: Record, others: list[Record]) -> None:
         if others:
             versions = [*others, record]
-            versions.sort(key=lambda v: v.rank, reverse=True)
+            versions.sort(key=lambda v: v.precedence, reverse=True)
         else:
             versions = [record]
         if record.key not in self._versions:

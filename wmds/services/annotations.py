@@ -6,7 +6,8 @@ Records: ``/annotations/<id>`` -> ``{kind, x0, y0, x1, y1, label, text, author}`
 grid, see `wmds.services.grid`), inclusive, x0 <= x1 and y0 <= y1. The topic keeps siblings:
 two people annotating the same id while apart both keep their version, and `list` returns
 every sibling (`AnnotationVersions.conflict` says so); a later local write of that id (an edit)
-supersedes the versions it has seen. Removing writes a tombstone.
+supersedes the versions its writer read (`AnnotationVersions.context`), and keeps one written
+meanwhile. Removing writes a tombstone over what was read.
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ from __future__ import annotations
 import re
 import secrets
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Final
 
 from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
 from wmds.core.record import Entry
+from wmds.core.vclock import EMPTY, VersionVector
 from wmds.services import ontology
 from wmds.services.store import ChangeStream, TopicStore, WorldStore
 
@@ -128,10 +130,12 @@ def id_of(key: str) -> str | None:
 
 @dataclass(frozen=True, slots=True)
 class AnnotationVersions:
-    """Every version held of one annotation id, the deterministic winner first."""
+    """Every version held of one annotation id, the deterministic winner first; `context`
+    is what this read saw (hand it to `put` or `remove` to change what was shown)."""
 
     id: str
     versions: tuple[Annotation, ...]
+    context: VersionVector = field(default=EMPTY, compare=False, repr=False)
 
     @property
     def winner(self) -> Annotation:
@@ -192,29 +196,37 @@ class AnnotationService:
             Annotation(annotation_id or new_id(), "region", xs[0], ys[0], xs[1], ys[1], label, text)
         )
 
-    def put(self, annotation: Annotation) -> Annotation:
-        """Write `annotation` (an add, or an edit superseding the versions seen of its id);
-        an empty author is filled with this service's."""
+    def put(self, annotation: Annotation, *, context: VersionVector | None = None) -> Annotation:
+        """Write `annotation`: an add, or an edit superseding the versions of its id that were
+        read (`context`, an `AnnotationVersions.context`; without one, as held now). An edit
+        made meanwhile stays as a sibling. An empty author is filled with this service's."""
         if not annotation.author:
             annotation = _with(annotation, author=self.author)
         value = annotation.to_value()
         ontology.check(self._topic.name, annotation.key, value)
-        self._topic.put(annotation.key, value)
+        if context is None:
+            entry = self._topic.get(annotation.key)
+            context = entry.context if entry is not None else EMPTY
+        self._topic.put(annotation.key, value, context)
         return annotation
 
-    def remove(self, annotation_id: str) -> bool:
-        """Delete an annotation (every version seen); False if it was not held."""
+    def remove(self, annotation_id: str, *, context: VersionVector | None = None) -> bool:
+        """Delete the versions of an annotation that were read (`context`; without one, as
+        held now); False if it was not held. An edit made meanwhile stays."""
         key = f"{PREFIX}/{check_id(annotation_id)}"
         entry = self._topic.get(key)
         if entry is None or entry.deleted:
             return False
-        self._topic.delete(key)
+        self._topic.delete(key, entry.context if context is None else context)
         return True
 
     def get(self, annotation_id: str) -> AnnotationVersions | None:
         entry = self._topic.get(f"{PREFIX}/{check_id(annotation_id)}")
         versions = self._versions(annotation_id, entry)
-        return AnnotationVersions(annotation_id, versions) if versions else None
+        if not versions:
+            return None
+        assert entry is not None
+        return AnnotationVersions(annotation_id, versions, entry.context)
 
     def entries(self) -> list[AnnotationVersions]:
         """Every annotation id held, each with all its versions, sorted by id."""
@@ -223,9 +235,10 @@ class AnnotationService:
             annotation_id = id_of(key)
             if annotation_id is None:
                 continue
-            versions = self._versions(annotation_id, self._topic.get(key))
-            if versions:
-                result.append(AnnotationVersions(annotation_id, versions))
+            entry = self._topic.get(key)
+            versions = self._versions(annotation_id, entry)
+            if versions and entry is not None:
+                result.append(AnnotationVersions(annotation_id, versions, entry.context))
         return sorted(result, key=lambda e: e.id)
 
     def list(self) -> list[Annotation]:

@@ -5,20 +5,26 @@ updated (title, notes, hazard), listed, read and watched. The ``objects`` topic 
 two nodes editing one object while apart both keep their version, and every node ends up holding
 both. This service never hides that: an object whose key holds several versions is reported as a
 `Conflict` listing every version with its author and dot, `update` refuses to write over a
-conflict, and `resolve` writes one version (chosen or merged by the caller) that supersedes every
-version held, so the conflict ends on every node once the resolution has replicated.
+conflict it read, and `resolve` writes one version (chosen or merged by the caller) that
+supersedes the versions the caller was shown, so the conflict ends on every node once the
+resolution has replicated.
+
+Every write carries the context of the object as its writer read it (`StoredObject.context`,
+kept by an editor from the moment it opened): an edit made meanwhile by someone else is never
+overwritten unseen; it stays as a sibling, and the object the write returns shows the conflict.
 """
 
 from __future__ import annotations
 
 import builtins
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from wmds.core.dot import Dot
 from wmds.core.events import KeyChanged
 from wmds.core.record import Entry, Record
+from wmds.core.vclock import EMPTY, VersionVector
 from wmds.services import ontology as o
 from wmds.services.store import WorldStore
 from wmds.services.world import Changes, WorldModel, now_ms
@@ -79,10 +85,16 @@ class Conflict:
 
 @dataclass(frozen=True, slots=True)
 class StoredObject:
-    """An object as held here: the winning version and, if concurrent edits exist, all of them."""
+    """An object as held here: the winning version and, if concurrent edits exist, all of them.
+
+    `context` is what this read saw: hand it back to `update` or `resolve`. An object returned
+    by a write names the version it wrote (`written`); any other version is one its writer
+    had not read."""
 
     object_id: str
     versions: tuple[ObjectVersion, ...]
+    context: VersionVector = field(default=EMPTY, compare=False, repr=False)
+    written: Dot | None = field(default=None, compare=False)
 
     @property
     def current(self) -> ObjectVersion:
@@ -102,6 +114,14 @@ class StoredObject:
     @property
     def deleted(self) -> bool:
         return all(version.deleted for version in self.versions)
+
+    @property
+    def unseen(self) -> tuple[ObjectVersion, ...]:
+        """The versions other than the one this write made (empty unless a write returned
+        it): edits made meanwhile that its writer had not read."""
+        if self.written is None:
+            return ()
+        return tuple(v for v in self.versions if v.dot != self.written)
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,7 +160,7 @@ class ObjectDatabase:
             title=title, notes=notes, hazard=hazard, snapshot=snapshot, x=x, y=y,
             created_by=me, edited_by=me, edited_ms=now_ms(),
         )  # fmt: skip
-        return self._write(object_id, value)
+        return self._write(object_id, value, EMPTY)  # supersedes nothing
 
     def create_from_snapshot(
         self, snapshot_id: str, title: str, *, notes: str = "", hazard: bool = False,
@@ -157,30 +177,42 @@ class ObjectDatabase:
 
     def update(
         self, object_id: str, *, title: str | None = None, notes: str | None = None,
-        hazard: bool | None = None,
+        hazard: bool | None = None, context: VersionVector | None = None,
     ) -> StoredObject:  # fmt: skip
-        """Change some fields of an object; `ConflictError` if it holds concurrent versions
-        (writing over them would drop the others' edits: `resolve` instead)."""
+        """Change some fields of the object as read with `context` (a `StoredObject.context`;
+        without one, as held now). The write supersedes exactly those versions: one written
+        meanwhile stays as a sibling, and the object returned shows both (`conflict`,
+        `unseen`). `ConflictError` if what was read holds concurrent versions (writing over
+        them would drop the others' edits: `resolve` instead)."""
         obj = self._require(object_id)
-        conflict = obj.conflict
-        if conflict is not None:
-            raise ConflictError(conflict)
-        base = obj.value
+        if context is None:
+            context = obj.context
+        read = tuple(v for v in obj.versions if context.covers(v.dot))
+        if len(read) > 1:
+            raise ConflictError(Conflict(object_id, read))
+        # The version read, if nobody superseded it since; else the fields held now.
+        base = read[0].value if read else obj.value
         if base is None:
             raise ObjectError(f"object {object_id!r} was deleted")
         changes: dict[str, Any] = {"title": title, "notes": notes, "hazard": hazard}
-        return self._write(object_id, self._edited(object_id, base, changes))
+        return self._write(object_id, self._edited(object_id, base, changes), context)
 
     def resolve(
-        self, object_id: str, chosen: ObjectVersion | o.ObjectOfInterest | Mapping[str, Any]
-    ) -> StoredObject:
-        """Write one version superseding every version held of `object_id`.
+        self, object_id: str, chosen: ObjectVersion | o.ObjectOfInterest | Mapping[str, Any],
+        *, context: VersionVector | None = None,
+    ) -> StoredObject:  # fmt: skip
+        """Write one version superseding the versions of `object_id` the caller was shown
+        (`context`, the `StoredObject.context` of the conflict shown; without one, every
+        version held now). A version that arrived after stays: the object returned shows
+        it (`unseen`).
 
         `chosen` is one of the conflict's versions, a whole value, or the fields to set on top
         of the winning version (a merge the caller made). The result is edited by this node;
         `created_by` is kept from the versions held.
         """
         obj = self._require(object_id)
+        if context is None:
+            context = obj.context
         live = [v.value for v in obj.versions if v.value is not None]
         if isinstance(chosen, ObjectVersion):
             if chosen.object_id != object_id or chosen.value is None:
@@ -197,7 +229,7 @@ class ObjectDatabase:
             base, changes = live[0], dict(chosen)
         if live:
             changes["created_by"] = live[0].created_by
-        return self._write(object_id, self._edited(object_id, base, changes))
+        return self._write(object_id, self._edited(object_id, base, changes), context)
 
     # -- reads -----------------------------------------------------------------------------
 
@@ -246,9 +278,17 @@ class ObjectDatabase:
         fields.update(edited_by=self.world.node_id, edited_ms=now_ms())
         return o.build(o.ObjectOfInterest, o.OBJECTS, o.object_key(object_id), **fields)
 
-    def _write(self, object_id: str, value: o.ObjectOfInterest) -> StoredObject:
-        record = self.world.put(o.OBJECTS, o.object_key(object_id), value)
-        return StoredObject(object_id, (_version(object_id, record),))
+    def _write(
+        self, object_id: str, value: o.ObjectOfInterest, context: VersionVector
+    ) -> StoredObject:
+        """Write `value` over what `context` covers; the object as it now stands."""
+        key = o.object_key(object_id)
+        record = self.world.put(o.OBJECTS, key, value, context)
+        entry = self.world.get(o.OBJECTS, key)
+        if entry is None or all(v.dot != record.dot for v in entry.versions):
+            entry = Entry(o.OBJECTS, key, (record,))
+        stored = _stored(object_id, entry)
+        return replace(stored, written=record.dot)
 
 
 def _version(object_id: str, record: Record) -> ObjectVersion:
@@ -263,4 +303,5 @@ def _version(object_id: str, record: Record) -> ObjectVersion:
 
 
 def _stored(object_id: str, entry: Entry) -> StoredObject:
-    return StoredObject(object_id, tuple(_version(object_id, r) for r in entry.versions))
+    versions = tuple(_version(object_id, r) for r in entry.versions)
+    return StoredObject(object_id, versions, entry.context)

@@ -6,6 +6,12 @@ consoles use the same services whether they embed a node or attach to one.
 
 Reads and writes act on the local store; `watch(prefix)` yields `KeyChanged` events (``key``,
 ``entry`` with the winner and siblings, ``local``) as an async iterator with ``close()``.
+
+A read-modify-write hands the `context` of the entry it read back to `put` or `delete`: the
+write then supersedes exactly the versions that read returned, and a version written
+meanwhile stays as a sibling (a conflict to show, never a lost edit). Without a context the
+write is blind and supersedes every version the node holds: only for values that depend on
+nothing read (a position, a status, a new key).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from typing import Protocol
 from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
 from wmds.core.record import Entry, Record
+from wmds.core.vclock import VersionVector
 
 
 class ChangeStream(Protocol):
@@ -33,11 +40,13 @@ class TopicStore(Protocol):
 
     name: str
 
-    def put(self, key: str, value: Value) -> Record: ...
+    def put(self, key: str, value: Value, context: VersionVector | None = None) -> Record: ...
 
-    def delete(self, key: str) -> Record | None: ...
+    def delete(self, key: str, context: VersionVector | None = None) -> Record | None: ...
 
-    def get(self, key: str) -> Entry | None: ...
+    def get(self, key: str) -> Entry | None:
+        """Every version held, winner first, with the `context` of this read."""
+        ...
 
     def keys(self, prefix: str = "/") -> list[str]: ...
 

@@ -4,13 +4,21 @@ Every write goes through `wmds.services.ontology.check` first, so nothing outsid
 reaches the network. Typed helpers cover the small topics (team, positions, alerts, operation,
 POIs, commands, teleop); the Object Database, snapshots and the grid have their own services,
 built on this one. All reads and writes are local (see `wmds.services.store`).
+
+A helper that changes what it read (a POI's status, clearing an alert, the command holder, the
+teleop sequence) writes with the context of that read, or of the caller's (`context=`, the
+`Entry.context` of what a person was shown): it supersedes exactly the versions read, and a
+version that arrived meanwhile stays as a sibling. Values that depend on nothing read (a
+position, a node's info, a robot's status, a new POI, a command) are written blind.
+docs/replication.md lists every such write.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel
@@ -18,6 +26,7 @@ from pydantic import BaseModel
 from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
 from wmds.core.record import Entry, Record
+from wmds.core.vclock import VersionVector
 from wmds.services import ontology as o
 from wmds.services.store import ChangeStream, TopicStore, WorldStore
 
@@ -29,6 +38,14 @@ log = logging.getLogger("wmds.services")
 def now_ms() -> int:
     """This node's wall clock in ms: stamps for display, never used for ordering."""
     return time.time_ns() // 1_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class Seen(Generic[T]):
+    """A value as read, with the context of that read (hand it back to write over it)."""
+
+    value: T
+    context: VersionVector
 
 
 class WorldModel:
@@ -46,16 +63,25 @@ class WorldModel:
 
     # -- generic, validated access ---------------------------------------------------------
 
-    def put(self, topic: str, key: str, value: Value | BaseModel) -> Record:
-        """Validate `value` against the ontology (`OntologyError` if bad), then write it."""
+    def put(
+        self, topic: str, key: str, value: Value | BaseModel,
+        context: VersionVector | None = None,
+    ) -> Record:  # fmt: skip
+        """Validate `value` against the ontology (`OntologyError` if bad), then write it,
+        superseding what `context` covers (blind without one: every version held)."""
         if isinstance(value, BaseModel):
             value = o.to_value(value)
         o.check(topic, key, value)
-        return self.store.topic(topic).put(key, value)
+        return self.store.topic(topic).put(key, value, context)
 
-    def delete(self, topic: str, key: str) -> Record | None:
+    def delete(self, topic: str, key: str, context: VersionVector | None = None) -> Record | None:
         o.match(topic, key)
-        return self.store.topic(topic).delete(key)
+        return self.store.topic(topic).delete(key, context)
+
+    def context(self, topic: str, key: str) -> VersionVector:
+        """The context of a read of `key` now (empty when nothing is held)."""
+        entry = self.get(topic, key)
+        return entry.context if entry is not None else VersionVector()
 
     def get(self, topic: str, key: str) -> Entry | None:
         return self.store.topic(topic).get(key)
@@ -66,9 +92,11 @@ class WorldModel:
     def watch(self, topic: str, prefix: str = "/") -> ChangeStream:
         return self.store.topic(topic).watch(prefix)
 
-    def read(self, topic: str, key: str, model: type[M]) -> M | None:
-        """The winner's value as `model`; None when nothing (or a tombstone) is held."""
-        entry = self.get(topic, key)
+    def read(self, topic: str, key: str, model: type[M], entry: Entry | None = None) -> M | None:
+        """The winner's value as `model` (of `entry`, when the caller has read it already);
+        None when nothing (or a tombstone) is held."""
+        if entry is None:
+            entry = self.get(topic, key)
         if entry is None or entry.value is None:
             return None
         return _as(model, o.parse(topic, key, entry.value))
@@ -84,16 +112,20 @@ class WorldModel:
             if version.value is not None
         ]
 
-    def _write(self, model: type[M], topic: str, key: str, **fields: Any) -> M:
-        """Build a `model` value from `fields` (`OntologyError` if bad) and write it."""
+    def _write(
+        self, model: type[M], topic: str, key: str, *, context: VersionVector | None = None,
+        **fields: Any,
+    ) -> M:  # fmt: skip
+        """Build a `model` value from `fields` (`OntologyError` if bad) and write it (with
+        `context`: superseding what it covers; blind without)."""
         value = o.build(model, topic, key, **fields)
-        self.store.topic(topic).put(key, o.to_value(value))
+        self.store.topic(topic).put(key, o.to_value(value), context)
         return value
 
-    def _listed(self, topic: str, key: str, model: type[M]) -> M | None:
+    def _listed(self, topic: str, key: str, model: type[M], entry: Entry | None = None) -> M | None:
         """`read` for listings: a value outside the ontology (a raw client's) is skipped."""
         try:
-            return self.read(topic, key, model)
+            return self.read(topic, key, model, entry)
         except o.OntologyError as exc:
             log.warning("skipping %s %s: %s", topic, key, exc)
             return None
@@ -151,48 +183,77 @@ class WorldModel:
             active=True, reason=reason, set_by=self.node_id,
         )  # fmt: skip
 
-    def clear_alert(self, node: str | None = None) -> o.Alert:
-        """Clear a node's alert (this node's by default); supersedes every sibling held."""
+    def clear_alert(
+        self, node: str | None = None, *, context: VersionVector | None = None
+    ) -> o.Alert:
+        """Clear a node's alert (this node's by default): the versions `context` covers (the
+        alert as shown), or as read now. An alert raised meanwhile stays raised."""
+        key = o.alert_key(node or self.node_id)
         return self._write(
-            o.Alert, o.ALERTS, o.alert_key(node or self.node_id),
-            active=False, reason="", set_by=self.node_id,
+            o.Alert, o.ALERTS, key, active=False, reason="", set_by=self.node_id,
+            context=self.context(o.ALERTS, key) if context is None else context,
         )  # fmt: skip
 
     def alert(self, node: str) -> o.Alert | None:
         """A node's alert. Siblings merge conservatively: if any is active, the alert is (the
         first active sibling is returned), so a concurrent set and clear leaves it raised."""
-        versions = self.read_all(o.ALERTS, o.alert_key(node), o.Alert)
+        seen = self._alert_seen(o.alert_key(node))
+        return None if seen is None else seen.value
+
+    def _alert_seen(self, key: str) -> Seen[o.Alert] | None:
+        entry = self.get(o.ALERTS, key)
+        if entry is None:
+            return None
+        versions = [
+            _as(o.Alert, o.parse(o.ALERTS, key, version.value))
+            for version in entry.versions
+            if version.value is not None
+        ]
         active = [alert for alert in versions if alert.active]
         if active:
-            return active[0]
-        return versions[0] if versions else None
+            return Seen(active[0], entry.context)
+        return Seen(versions[0], entry.context) if versions else None
 
     def alerts(self, *, active_only: bool = True) -> dict[str, o.Alert]:
+        return {node: seen.value for node, seen in self.alerts_seen(active_only).items()}
+
+    def alerts_seen(self, active_only: bool = True) -> dict[str, Seen[o.Alert]]:
+        """`alerts`, each with the context of its read (for `clear_all_alerts(seen=...)`)."""
         found = {}
         for key in self.keys(o.ALERTS, o.NODES_PREFIX):
             node = o.key_param(o.ALERTS, key, "node")
             try:
-                alert = self.alert(node)
+                seen = self._alert_seen(key)
             except o.OntologyError as exc:
                 log.warning("skipping %s %s: %s", o.ALERTS, key, exc)
                 continue
-            if alert is not None and (alert.active or not active_only):
-                found[node] = alert
+            if seen is not None and (seen.value.active or not active_only):
+                found[node] = seen
         return found
 
-    def clear_all_alerts(self) -> list[str]:
-        """Clear every active alert (the commander's action); returns the nodes cleared."""
-        cleared = sorted(self.alerts())
+    def clear_all_alerts(self, seen: Mapping[str, VersionVector] | None = None) -> list[str]:
+        """Clear every active alert (the commander's action); returns the nodes cleared.
+
+        `seen` is the context of each node's alert as the commander was shown it: only those
+        are cleared, each superseding exactly what was shown (an alert raised after is kept).
+        Without it, the alerts active now are cleared, each with the context of its read."""
+        if seen is None:
+            seen = {node: alert.context for node, alert in self.alerts_seen().items()}
+        cleared = sorted(seen)
         for node in cleared:
-            self.clear_alert(node)
+            self.clear_alert(node, context=seen[node])
         return cleared
 
     # -- operation -------------------------------------------------------------------------
 
-    def set_operation(self, running: bool) -> o.OperationState:
+    def set_operation(
+        self, running: bool, *, context: VersionVector | None = None
+    ) -> o.OperationState:
+        """Start or stop the operation over the state read (`context`, or now)."""
         return self._write(
-            o.OperationState, o.OPERATION, o.STATE_KEY, running=running, changed_by=self.node_id
-        )
+            o.OperationState, o.OPERATION, o.STATE_KEY, running=running, changed_by=self.node_id,
+            context=self.context(o.OPERATION, o.STATE_KEY) if context is None else context,
+        )  # fmt: skip
 
     def operation(self) -> o.OperationState | None:
         return self.read(o.OPERATION, o.STATE_KEY, o.OperationState)
@@ -202,14 +263,22 @@ class WorldModel:
         state = self.operation()
         return state is not None and state.running
 
-    def assume_command(self, name: str | None = None) -> o.CommandHolder:
+    def assume_command(
+        self, name: str | None = None, *, context: VersionVector | None = None
+    ) -> o.CommandHolder:
+        """Take command over the holder as read (`context`, or now): two commanders who
+        take it concurrently both show, as siblings, until one releases or takes it again."""
         return self._write(
             o.CommandHolder, o.OPERATION, o.COMMAND_KEY,
             holder=self.node_id, holder_name=self.store.name if name is None else name,
+            context=self.context(o.OPERATION, o.COMMAND_KEY) if context is None else context,
         )  # fmt: skip
 
-    def release_command(self) -> o.CommandHolder:
-        return self._write(o.CommandHolder, o.OPERATION, o.COMMAND_KEY, holder="", holder_name="")
+    def release_command(self, *, context: VersionVector | None = None) -> o.CommandHolder:
+        return self._write(
+            o.CommandHolder, o.OPERATION, o.COMMAND_KEY, holder="", holder_name="",
+            context=self.context(o.OPERATION, o.COMMAND_KEY) if context is None else context,
+        )  # fmt: skip
 
     def command_holder(self) -> o.CommandHolder | None:
         return self.read(o.OPERATION, o.COMMAND_KEY, o.CommandHolder)
@@ -219,34 +288,48 @@ class WorldModel:
     def add_poi(
         self, x: float, y: float, label: str, *, poi_id: str | None = None
     ) -> tuple[str, o.Poi]:
+        """A new POI (written with the empty context: it supersedes nothing)."""
         poi_id = poi_id or o.new_id("poi")
         poi = self._write(
             o.Poi, o.POIS, o.poi_key(poi_id),
             x=x, y=y, label=label, designated_by=self.node_id, status="open",
+            context=VersionVector(),
         )  # fmt: skip
         return poi_id, poi
 
     def poi(self, poi_id: str) -> o.Poi | None:
         return self.read(o.POIS, o.poi_key(poi_id), o.Poi)
 
-    def set_poi_status(self, poi_id: str, status: o.PoiStatus) -> o.Poi:
-        poi = self.poi(poi_id)
-        if poi is None:
+    def set_poi_status(
+        self, poi_id: str, status: o.PoiStatus, *, context: VersionVector | None = None
+    ) -> o.Poi:
+        """Change a POI's status over the versions read (`context`, or now): a concurrent
+        edit stays as a sibling."""
+        key = o.poi_key(poi_id)
+        entry = self.get(o.POIS, key)
+        poi = self.read(o.POIS, key, o.Poi, entry)
+        if entry is None or poi is None:
             raise KeyError(f"no POI {poi_id!r} is held here")
         poi = poi.model_copy(update={"status": status})
-        self.put(o.POIS, o.poi_key(poi_id), poi)
+        self.put(o.POIS, key, poi, entry.context if context is None else context)
         return poi
 
-    def remove_poi(self, poi_id: str) -> o.Poi:
+    def remove_poi(self, poi_id: str, *, context: VersionVector | None = None) -> o.Poi:
         """Mark a POI removed (kept as a record, so a concurrent edit shows as a conflict)."""
-        return self.set_poi_status(poi_id, "removed")
+        return self.set_poi_status(poi_id, "removed", context=context)
 
     def pois(self, *, include_removed: bool = False) -> dict[str, o.Poi]:
+        return {pid: seen.value for pid, seen in self.pois_seen(include_removed).items()}
+
+    def pois_seen(self, include_removed: bool = False) -> dict[str, Seen[o.Poi]]:
+        """`pois`, each with the context of its read (for `set_poi_status(context=...)`)."""
         found = {}
         for key in self.keys(o.POIS, o.POIS_PREFIX):
-            poi = self._listed(o.POIS, key, o.Poi)
-            if poi is not None and (include_removed or poi.status != "removed"):
-                found[o.key_param(o.POIS, key, "id")] = poi
+            entry = self.get(o.POIS, key)
+            poi = self._listed(o.POIS, key, o.Poi, entry)
+            if entry is None or poi is None or (poi.status == "removed" and not include_removed):
+                continue
+            found[o.key_param(o.POIS, key, "id")] = Seen(poi, entry.context)
         return found
 
     # -- commands --------------------------------------------------------------------------
@@ -293,12 +376,16 @@ class WorldModel:
     # -- teleop ----------------------------------------------------------------------------
 
     def teleop(self, robot: str, linear: float, angular: float) -> o.Velocity:
-        """Drive `robot`: the velocity replaces the previous one; `seq` counts up."""
-        previous = self.velocity(robot)
+        """Drive `robot`: the velocity replaces the previous one; `seq` counts up (over the
+        version read: the write carries that read's context)."""
+        key = o.velocity_key(robot)
+        entry = self.get(o.TELEOP, key)
+        previous = self.read(o.TELEOP, key, o.Velocity, entry)
         seq = 0 if previous is None else previous.seq + 1
         return self._write(
-            o.Velocity, o.TELEOP, o.velocity_key(robot),
+            o.Velocity, o.TELEOP, key,
             linear=linear, angular=angular, issued_by=self.node_id, seq=seq,
+            context=entry.context if entry is not None else VersionVector(),
         )  # fmt: skip
 
     def velocity(self, robot: str) -> o.Velocity | None:
