@@ -14,16 +14,23 @@ from wm_console.roles import AnalystScreen, CommanderScreen
 from wm_console.screens.objects import ConflictView, ObjectEditor
 from wm_console.services import ConsoleSession
 from wm_console.widgets.tables import ObjectsTable
+from wmds.aio import Node
 from wmds.services.snapshots import SnapshotStore
+
+
+async def sessions(make_node: MakeNode) -> tuple[Node, ConsoleSession, ConsoleSession]:
+    """The commander's node and session, and the analyst's session, on one private group."""
+    commander_node = await make_node("commander", role="commander")
+    analyst_node = await make_node("analyst", role="analyst")
+    commander = ConsoleSession(commander_node, commander_node, role="commander", peer_poll=0.2)
+    analyst = ConsoleSession(analyst_node, analyst_node, role="analyst", peer_poll=0.2)
+    return commander_node, commander, analyst
 
 
 async def test_an_edit_made_while_the_editor_was_open_is_kept_on_every_console(
     make_node: MakeNode,
 ) -> None:
-    commander_node = await make_node("commander", role="commander")
-    analyst_node = await make_node("analyst", role="analyst")
-    commander = ConsoleSession(commander_node, commander_node, role="commander", peer_poll=0.2)
-    analyst = ConsoleSession(analyst_node, analyst_node, role="analyst", peer_poll=0.2)
+    commander_node, commander, analyst = await sessions(make_node)
     commander_app, analyst_app = ConsoleApp(commander), ConsoleApp(analyst)
     async with commander_app.run_test(size=SIZE) as cp, analyst_app.run_test(size=SIZE) as ap:
         commander.assume_command()
@@ -90,10 +97,7 @@ async def test_an_edit_made_while_the_editor_was_open_is_kept_on_every_console(
 async def test_a_conflict_view_keeps_a_version_that_arrived_while_it_was_open(
     make_node: MakeNode,
 ) -> None:
-    commander_node = await make_node("commander", role="commander")
-    analyst_node = await make_node("analyst", role="analyst")
-    commander = ConsoleSession(commander_node, commander_node, role="commander", peer_poll=0.2)
-    analyst = ConsoleSession(analyst_node, analyst_node, role="analyst", peer_poll=0.2)
+    commander_node, commander, analyst = await sessions(make_node)
     app = ConsoleApp(analyst)
     async with commander, app.run_test(size=SIZE) as pilot:  # the commander publishes its name
         commander.assume_command()

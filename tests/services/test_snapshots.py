@@ -16,10 +16,13 @@ from wmds.services import ontology as o
 from wmds.services.snapshots import (
     DEFAULT_LIMIT,
     THUMB_SIZE,
+    ImageTooLarge,
     SnapshotError,
     SnapshotStore,
     SnapshotTooLarge,
+    open_jpeg,
 )
+from wmds.services.world import WorldModel
 
 
 def noisy_image(width: int, height: int, seed: int = 1) -> Image.Image:
@@ -128,3 +131,43 @@ async def test_a_snapshot_replicates_fragmented_with_its_thumbnail(make_node: Ma
     assert got.thumbnail().size == THUMB_SIZE
     assert (got.value.robot, got.value.poi) == (robot.node_id, "poi-9")
     assert operator.counters()["received_by_type"].get("fragment", 0) > 50
+
+
+def jpeg_claiming(width: int, height: int) -> bytes:
+    """A small JPEG whose header claims `width` x `height` pixels (a decompression bomb: a few
+    hundred bytes that would decode to gigabytes)."""
+    data = bytearray(jpeg_of(Image.new("RGB", (16, 16), (90, 90, 90))))
+    sof = data.index(b"\xff\xc0")
+    data[sof + 5 : sof + 9] = height.to_bytes(2, "big") + width.to_bytes(2, "big")
+    return bytes(data)
+
+
+@pytest.mark.parametrize("side", [5000, 14000])
+async def test_an_image_too_large_is_refused_before_it_is_decoded(
+    make_node: MakeNode, side: int
+) -> None:
+    """14000x14000 is above pillow's own bound (it raised an uncaught DecompressionBombError);
+    5000x5000 is below pillow's but above ours: both refused, named, nothing decoded."""
+    bomb = jpeg_claiming(side, side)
+    assert len(bomb) < 1000
+    with pytest.raises(ImageTooLarge, match="image too large") as refused:
+        open_jpeg(bomb)
+    assert isinstance(refused.value, SnapshotError)
+    node = await make_node("surveyor")
+    shots = SnapshotStore(node)
+    with pytest.raises(ImageTooLarge):
+        shots.store(bomb, x=0, y=0, heading=0)
+    assert shots.ids() == []
+    # A raw client's record holding such a JPEG reads as an error, never a crash.
+    key = o.snapshot_key("snap-bomb")
+    small = jpeg_of(Image.new("RGB", (4, 4)))
+    WorldModel(node).put(
+        o.SNAPSHOTS, key,
+        o.build(o.SnapshotValue, o.SNAPSHOTS, key, robot=node.node_id, jpeg=bomb, thumb=small,
+                width=side, height=side, x=0.0, y=0.0, heading=0.0, poi="", taken_ms=1),
+    )  # fmt: skip
+    shot = shots.get("snap-bomb")
+    assert shot is not None
+    with pytest.raises(ImageTooLarge):
+        shot.image()
+    assert open_jpeg(jpeg_of(Image.new("RGB", (4096, 4096)))).size == (4096, 4096)

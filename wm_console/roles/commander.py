@@ -67,8 +67,8 @@ class ObjectActions:
         if obj.conflict:
             self.open_conflict(obj)
             return
-        image = (
-            decode_jpeg(self.session.snapshot_jpeg(obj.snapshot_id)) if obj.snapshot_id else None
+        picture = decode_jpeg(
+            self.session.snapshot_jpeg(obj.snapshot_id) if obj.snapshot_id else None
         )
         shot = self.session.snapshot(obj.snapshot_id) if obj.snapshot_id else None
 
@@ -89,7 +89,9 @@ class ObjectActions:
             self.saved_object(saved, f"saved “{edit.title}”")
             return True
 
-        self.app.push_screen(ObjectEditor(obj, shot, image, save))
+        self.app.push_screen(
+            ObjectEditor(obj, shot, picture.image, save, image_problem=picture.problem)
+        )
 
     def open_conflict(self, obj: StoredObject) -> None:
         def resolve(choose: str | None, merge: Mapping[str, Any] | None) -> bool:
@@ -333,7 +335,7 @@ class CommanderScreen(ObjectActions, RoleScreen):
         if shot is None:
             self.notify(f"snapshot {snapshot_id} is not held here", severity="warning")
             return
-        image = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
+        picture = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
         poi = self.session.poi(shot.poi) if shot.poi else None
         label = f"POI {poi.number} {poi.label}".strip() if poi is not None else ""
 
@@ -341,7 +343,10 @@ class CommanderScreen(ObjectActions, RoleScreen):
             if result == "mark":
                 self.mark_object(snapshot_id)
 
-        self.app.push_screen(SnapshotViewer(shot, image, poi_label=label), closed)
+        self.app.push_screen(
+            SnapshotViewer(shot, picture.image, poi_label=label, image_problem=picture.problem),
+            closed,
+        )
 
     def mark_object(self, snapshot_id: str) -> None:
         shot = self.session.snapshot(snapshot_id)
@@ -352,7 +357,7 @@ class CommanderScreen(ObjectActions, RoleScreen):
         if existing is not None:
             self.open_object(existing.object_id)
             return
-        image = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
+        picture = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
 
         def store(edit: ObjectEdit) -> bool:
             stored = self.act(
@@ -366,4 +371,6 @@ class CommanderScreen(ObjectActions, RoleScreen):
                 self.refresh_markers()
             return stored is not None
 
-        self.app.push_screen(ObjectEditor(None, shot, image, store))
+        self.app.push_screen(
+            ObjectEditor(None, shot, picture.image, store, image_problem=picture.problem)
+        )

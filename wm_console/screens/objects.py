@@ -50,12 +50,13 @@ class ObjectEditor(ConsoleScreen[None]):
 
     def __init__(
         self, obj: StoredObject | None, shot: SnapshotView | None, image: Image.Image | None,
-        on_save: Callable[[ObjectEdit], bool], *, title: str = "",
+        on_save: Callable[[ObjectEdit], bool], *, title: str = "", image_problem: str = "",
     ) -> None:  # fmt: skip
         super().__init__()
         self.obj = obj
         self.shot = shot
         self.image = image
+        self.image_problem = image_problem  # why `image` is None, if it is held
         self.on_save = on_save
         self.default_title = title
 
@@ -67,7 +68,9 @@ class ObjectEditor(ConsoleScreen[None]):
         obj = self.obj
         yield OperationIndicator(id="operation")
         with Horizontal(id="editor-body"):
-            yield ImageView(self.image, placeholder="no image held", id="editor-image")
+            yield ImageView(
+                self.image, placeholder=self.image_problem or "no image held", id="editor-image"
+            )
             with VerticalScroll(id="editor-form"):
                 heading = "New object of interest" if obj is None else "Object of interest"
                 yield Static(Text(heading, style="bold"), classes="form-title")

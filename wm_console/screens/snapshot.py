@@ -26,17 +26,19 @@ class SnapshotViewer(ConsoleScreen[str | None]):
 
     def __init__(
         self, shot: SnapshotView, image: Image.Image | None, *, poi_label: str = "",
-        can_mark: bool = True,
+        can_mark: bool = True, image_problem: str = "",
     ) -> None:  # fmt: skip
         super().__init__()
         self.shot = shot
         self.image = image
+        self.image_problem = image_problem  # why `image` is None, if it is held
         self.poi_label = poi_label
         self.can_mark = can_mark
 
     def compose(self) -> ComposeResult:
         yield OperationIndicator(id="operation")
-        yield ImageView(self.image, placeholder="the image is not held here", id="snapshot-image")
+        placeholder = self.image_problem or "the image is not held here"
+        yield ImageView(self.image, placeholder=placeholder, id="snapshot-image")
         s = self.shot
         info = Text()
         info.append("Snapshot ", style="bold")

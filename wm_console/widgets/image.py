@@ -2,25 +2,34 @@
 
 from __future__ import annotations
 
-import io
+from dataclasses import dataclass
 
 from PIL import Image
 from rich.text import Text
 from textual.widget import Widget
 
 from wm_console.rendering.image import half_block_lines
+from wmds.services.snapshots import ImageTooLarge, SnapshotError, open_jpeg
 
 
-def decode_jpeg(data: bytes | None) -> Image.Image | None:
-    """The image in `data` (None if there is none or it cannot be read)."""
+@dataclass(frozen=True, slots=True)
+class Picture:
+    """A snapshot's image decoded for display, or why there is none to show."""
+
+    image: Image.Image | None
+    problem: str = ""  # e.g. "image too large: 14000x14000 pixels, ..."; "" if fine or absent
+
+
+def decode_jpeg(data: bytes | None) -> Picture:
+    """The image in `data`, never decoding one above the snapshot pixel limit."""
     if not data:
-        return None
+        return Picture(None)
     try:
-        with Image.open(io.BytesIO(data)) as image:
-            image.load()
-            return image.convert("RGB")
-    except (OSError, ValueError):
-        return None
+        return Picture(open_jpeg(data).convert("RGB"))
+    except ImageTooLarge as exc:
+        return Picture(None, str(exc))
+    except (SnapshotError, ValueError):
+        return Picture(None, "the image cannot be read (not a JPEG)")
 
 
 class ImageView(Widget):

@@ -4,6 +4,10 @@
 (at most `THUMB_SIZE`), and writes one record per snapshot; the core fragments it over the
 network. A snapshot whose JPEG is above the store's size limit (`DEFAULT_LIMIT`, well under the
 node's 4 MiB value limit) is refused with `SnapshotTooLarge`, naming the size and the limit.
+
+`open_jpeg` is the one way to decode a snapshot's bytes (robots, consoles, this store): it reads
+the image's dimensions from its header and refuses one above `PIXELS_MAX` before decoding it
+(`ImageTooLarge`), so a small file that would inflate to gigabytes of pixels costs nothing.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from wmds.services.store import WorldStore
 from wmds.services.world import Changes, WorldModel, now_ms
 
 DEFAULT_LIMIT = 1024 * 1024  # bytes of JPEG
+PIXELS_MAX = 4096 * 4096  # pixels of a decoded snapshot: a 4K camera frame fits twice
 THUMB_SIZE = (160, 120)
 JPEG_QUALITY = 85
 THUMB_QUALITY = 70
@@ -43,6 +48,14 @@ class SnapshotTooLarge(LimitError):
         self.limit = limit
 
 
+class ImageTooLarge(SnapshotError):
+    """A JPEG whose dimensions are above `PIXELS_MAX`: refused before it is decoded."""
+
+    def __init__(self, size: str, limit: int = PIXELS_MAX) -> None:
+        super().__init__(f"image too large: {size}, over the limit of {limit:,} pixels")
+        self.limit = limit
+
+
 @dataclass(frozen=True, slots=True)
 class Snapshot:
     snapshot_id: str
@@ -57,10 +70,10 @@ class Snapshot:
         return self.value.thumb
 
     def image(self) -> Image.Image:
-        return _open_jpeg(self.value.jpeg)
+        return open_jpeg(self.value.jpeg)
 
     def thumbnail(self) -> Image.Image:
-        return _open_jpeg(self.value.thumb)
+        return open_jpeg(self.value.thumb)
 
 
 class SnapshotStore:
@@ -85,7 +98,7 @@ class SnapshotStore:
         elif isinstance(image, bytes | bytearray | memoryview):
             jpeg = bytes(image)
             self._check_size(len(jpeg))  # before decoding anything large
-            picture = _open_jpeg(jpeg)
+            picture = open_jpeg(jpeg)
         else:
             raise TypeError(f"a snapshot is JPEG bytes or a PIL image, not {type(image).__name__}")
         thumb = picture.copy()
@@ -139,12 +152,19 @@ def _encode(image: Image.Image, quality: int) -> bytes:
     return out.getvalue()
 
 
-def _open_jpeg(data: bytes) -> Image.Image:
+def open_jpeg(data: bytes, *, pixels_max: int = PIXELS_MAX) -> Image.Image:
+    """The JPEG image in `data`, decoded; `ImageTooLarge` (checked from the header, before
+    decoding) or `SnapshotError` (not a readable JPEG)."""
     try:
         image = Image.open(io.BytesIO(data))
         if image.format != "JPEG":
             raise SnapshotError(f"snapshot must be a JPEG image, got {image.format}")
+        width, height = image.size
+        if width * height > pixels_max:
+            raise ImageTooLarge(f"{width}x{height} pixels", pixels_max)
         image.load()
+    except Image.DecompressionBombError:  # pillow's own bound, met at open: far above ours
+        raise ImageTooLarge("more pixels than pillow opens", pixels_max) from None
     except (UnidentifiedImageError, OSError) as exc:
         raise SnapshotError(f"snapshot is not a readable JPEG image: {exc}") from None
     return image
