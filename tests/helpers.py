@@ -1,9 +1,10 @@
 """Small helpers shared by test packages: waiting for a condition, killing a subprocess mid-run,
-`ip` commands for the network-namespace tests."""
+`ip` commands for the network-namespace tests, the REST token of a node's data directory."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import subprocess
@@ -90,3 +91,15 @@ def namespaces() -> set[str]:
     """The network namespaces that exist now."""
     listed = ip("netns", "list", check=False).stdout
     return {line.split()[0] for line in listed.splitlines() if line.strip()}
+
+
+def node_token(data_dir: Path) -> str:
+    """The REST token a `wmds run` node keeps in ``DATA_DIR/node.json`` (field ``token``)."""
+    token = json.loads((Path(data_dir) / "node.json").read_text(encoding="utf-8"))["token"]
+    assert isinstance(token, str) and token, f"no token in {data_dir}/node.json"
+    return token
+
+
+def node_auth(data_dir: Path) -> dict[str, str]:
+    """The ``Authorization`` header of requests to the node of `data_dir`."""
+    return {"Authorization": f"Bearer {node_token(data_dir)}"}

@@ -1,5 +1,5 @@
-"""`wm-console`: parse the options, make the store (an embedded node, or ``--attach URL`` to a
-running node's REST API), run the `ConsoleApp`.
+"""`wm-console`: parse the options, make the store (an embedded node, or ``--attach DIR|URL`` to
+a running node's REST API), run the `ConsoleApp`.
 
 ``wm-console --role commander|operator|analyst [--robot NAME] [--name NAME] [node options]``;
 the node options are those of ``wmds run`` (`wmds.node_options`). Bad arguments: one line on
@@ -46,8 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--name", metavar="NAME", help="this console's name (default: its role)")
     parser.add_argument(
         "--attach",
-        metavar="URL",
-        help="use a running node's REST API (http://HOST:PORT) instead of an embedded node",
+        metavar="DIR|URL",
+        help="use a running node's REST API instead of an embedded node: its data directory"
+        " or node.json (they hold its URL and token), or its URL http://HOST:PORT (then the"
+        " token comes from $WMDS_TOKEN, which also wins over the file's when set)",
     )
     add_node_options(parser, rest_default=None)
     return parser
@@ -91,7 +93,9 @@ async def run_console(args: argparse.Namespace, config: Any) -> int:
         from wmds.api.client import RestStore, RestStoreError
 
         try:
-            store: Any = RestStore(args.attach)
+            store: Any = RestStore(
+                args.attach, token_how="give its data directory or node.json with --attach DIR"
+            )
             store.node_id  # noqa: B018 - reach the node now: a clear error before the screen
         except RestStoreError as exc:
             fail(str(exc))

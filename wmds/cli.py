@@ -26,6 +26,20 @@ from urllib.parse import quote
 
 import httpx
 
+from wmds.api.auth import (
+    DEFAULT_URL,
+    ENV_NODE,
+    ENV_TOKEN,
+    TOKEN_FIELD,
+    NodeFileError,
+    NodeTarget,
+    auth_headers,
+    is_loopback_address,
+    node_token,
+    refusal_message,
+    resolve_node,
+    write_node_file,
+)
 from wmds.api.context_token import HEADER as CONTEXT_HEADER
 from wmds.api.paths import API_PREFIX, item_path
 from wmds.core.errors import ValidationError, WmdsError
@@ -38,9 +52,7 @@ from wmds.node_options import (
     sealed,
 )
 
-ENV_NODE = "WMDS_NODE"
 DEFAULT_REST = "127.0.0.1:47080"
-DEFAULT_URL = "http://127.0.0.1:47080"
 CLIENT_TIMEOUT = 10.0  # s for one request of a client command
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
@@ -55,7 +67,9 @@ of a running node, through that API.
 
 EPILOG = f"""\
 clients find their node with --node URL|DIR, else ${ENV_NODE}, else ./{NODE_FILE}, else
-{DEFAULT_URL}. Keys are tree paths (/nodes/o1/location; the leading '/' may be left out);
+{DEFAULT_URL}, and send its token: ${ENV_TOKEN} if set, else the '{TOKEN_FIELD}' of the
+{NODE_FILE} they found the node by (a bare URL has none: give the data directory). Keys are
+tree paths (/nodes/o1/location; the leading '/' may be left out);
 values are JSON objects, with bytes as {{"$bytes": "<base64>"}}.
 
 exit status: 0 done, 1 failed (one line on stderr), 2 bad command line.
@@ -73,10 +87,12 @@ read-modify-write without losing a concurrent edit (get prints the value, then t
 """
 
 NODE_HELP = (
-    "the node to talk to: its REST URL (http://HOST:PORT), or its data directory or node.json"
-    f" file (written by `wmds run`). Default: ${ENV_NODE} (same forms), else ./{NODE_FILE},"
-    f" else {DEFAULT_URL}"
+    "the node to talk to: its data directory or node.json file (written by `wmds run`; it"
+    " holds the node's URL and token), or its REST URL (http://HOST:PORT; then the token comes"
+    f" from ${ENV_TOKEN}). Default: ${ENV_NODE} (same forms), else ./{NODE_FILE}, else"
+    f" {DEFAULT_URL}. ${ENV_TOKEN}, when set, is the token sent"
 )
+TOKEN_HOW = "give its data directory or node.json with --node DIR"
 
 
 CONTEXT_READ_HELP = (
@@ -172,8 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="run a headless node serving the REST API",
         description="Run a headless node. It prints `REST http://HOST:PORT` on stdout once it"
-        f" serves, writes DIR/{NODE_FILE} (id, name, REST URL), and stops cleanly on SIGINT,"
-        " SIGTERM or SIGHUP.",
+        f" serves, writes DIR/{NODE_FILE} (id, name, REST URL and the token its clients send;"
+        " mode 0600), and stops cleanly on SIGINT, SIGTERM or SIGHUP. A --rest address other"
+        " than loopback serves anyone who can reach it and holds the token.",
     )
     run.add_argument("--name", required=True, help="the node's name, e.g. operator-1 or mapper")
     run.add_argument("--role", default="", help="its role, e.g. operator, commander, robot")
@@ -274,13 +291,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 # -- wmds run ---------------------------------------------------------------------------------
 
 
-def write_node_file(path: Path, info: dict[str, Any]) -> None:
-    """Write `info` as JSON to `path` whole or not at all."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
 
     try:
@@ -298,11 +308,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 async def _run(args: argparse.Namespace, config: Any) -> int:
     from wmds.aio import Node
     from wmds.api import RestServer, create_app
+    from wmds.api.server import raise_open_files_limit
 
     config, message, warning = sealed(config, args)
     print(f"wmds run: {message}", file=sys.stderr, flush=True)  # loud when insecure
     if warning:
         print(f"wmds run: warning: {warning}", file=sys.stderr, flush=True)
+    before, now = raise_open_files_limit()  # many clients (or an attack) need descriptors
+    if now != before:
+        logging.getLogger("wmds.cli").info("open files limit raised from %d to %d", before, now)
 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
@@ -312,9 +326,12 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
     try:
         async with Node(config) as node:
             host, port = args.rest
-            server = RestServer(create_app(node), host, port)
+            token = node_token(config.data_dir)  # the one of the last run, or a new one
+            server = RestServer(create_app(node, token=token), host, port)
             await server.start()
             try:
+                if not is_loopback_address(host):
+                    print(f"wmds run: warning: {exposed_warning(server.url)}", file=sys.stderr)
                 write_node_file(
                     config.data_dir / NODE_FILE,
                     {
@@ -327,6 +344,7 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
                         "data_dir": str(config.data_dir.resolve()),
                         "group": f"{config.group}:{config.port}",
                         "iface": config.iface,
+                        TOKEN_FIELD: token,
                     },
                 )
                 topics = ",".join(sorted(config.topics)) if config.topics is not None else "all"
@@ -357,43 +375,35 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
 # -- the client commands -------------------------------------------------------------------
 
 
-def _url_from_file(path: Path) -> str:
+def node_target(option: str | None, env: dict[str, str] | None = None) -> NodeTarget:
+    """The node a client talks to and its token (see `NODE_HELP` for the order)."""
     try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"cannot read the node's REST URL from {path}: {exc}") from None
-    url = info.get("rest") if isinstance(info, dict) else None
-    if not isinstance(url, str) or not url.startswith(("http://", "https://")):
-        raise UsageError(f"{path} holds no REST URL (it should be written by `wmds run`)")
-    return url
+        return resolve_node(option, env)
+    except NodeFileError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def node_url(option: str | None, env: dict[str, str] | None = None) -> str:
     """The REST URL a client talks to (see `NODE_HELP` for the order)."""
-    env = dict(os.environ) if env is None else env
-    choice = option or env.get(ENV_NODE) or None
-    if choice is None:
-        local = Path(NODE_FILE)
-        return _url_from_file(local) if local.is_file() else DEFAULT_URL
-    if choice.startswith(("http://", "https://")):
-        return choice.rstrip("/")
-    path = Path(choice).expanduser()
-    if path.is_dir():
-        path = path / NODE_FILE
-    if path.is_file():
-        return _url_from_file(path)
-    raise UsageError(
-        f"--node {choice!r} is neither a URL (http://HOST:PORT) nor a data directory or"
-        f" {NODE_FILE} file of `wmds run`"
+    return node_target(option, env).url
+
+
+def exposed_warning(url: str) -> str:
+    return (
+        f"REST is served on {url}, not on loopback: anyone who can reach that address and"
+        " holds the token can read and write this node's world model"
     )
 
 
 class Client:
     """A few calls to one node's REST API; every failure is a `CommandError` line."""
 
-    def __init__(self, url: str, timeout: float = CLIENT_TIMEOUT) -> None:
-        self.url = url
-        self._http = httpx.Client(base_url=url, timeout=timeout)
+    def __init__(self, target: NodeTarget, timeout: float = CLIENT_TIMEOUT) -> None:
+        self.target = target
+        self.url = target.url
+        self._http = httpx.Client(
+            base_url=target.url, timeout=timeout, headers=auth_headers(target.token)
+        )
 
     def close(self) -> None:
         self._http.close()
@@ -430,6 +440,8 @@ class Client:
             data = response.json()
         except ValueError:
             data = None
+        if response.status_code == 401:
+            raise CommandError(refusal_message(self.target, TOKEN_HOW))
         if response.status_code >= 400:
             message = data.get("error") if isinstance(data, dict) else None
             if not isinstance(message, str):
@@ -506,7 +518,7 @@ def _warn_conflict(command: str, item: dict[str, Any]) -> None:
 
 def cmd_put(args: argparse.Namespace) -> int:
     value = _read_value(args.value)
-    with Client(node_url(args.node)) as client:
+    with Client(node_target(args.node)) as client:
         item = client.request("PUT", item_path(args.topic, args.key), value, _context_headers(args))
     if args.json:
         print(_dump(item), flush=True)
@@ -517,7 +529,7 @@ def cmd_put(args: argparse.Namespace) -> int:
 
 
 def cmd_get(args: argparse.Namespace) -> int:
-    with Client(node_url(args.node)) as client:
+    with Client(node_target(args.node)) as client:
         try:
             item = client.request("GET", item_path(args.topic, args.key))
         except Refused as exc:  # a key not held: its context still lets a write keep others
@@ -542,7 +554,7 @@ def cmd_get(args: argparse.Namespace) -> int:
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    with Client(node_url(args.node)) as client:
+    with Client(node_target(args.node)) as client:
         path = f"{API_PREFIX}/topics/{quote(args.topic, safe='')}/keys"
         keys = client.request("GET", f"{path}?prefix={quote(args.prefix, safe='/')}")["keys"]
     if args.json:
@@ -555,7 +567,7 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
 
 def cmd_rm(args: argparse.Namespace) -> int:
-    with Client(node_url(args.node)) as client:
+    with Client(node_target(args.node)) as client:
         item = client.request(
             "DELETE", item_path(args.topic, args.key), headers=_context_headers(args)
         )
@@ -567,14 +579,16 @@ def cmd_rm(args: argparse.Namespace) -> int:
 def cmd_watch(args: argparse.Namespace) -> int:
     topic, prefix = quote(args.topic, safe=""), quote(args.prefix, safe="/")
     path = f"{API_PREFIX}/topics/{topic}/watch?prefix={prefix}"
-    with Client(node_url(args.node)) as client:
+    with Client(node_target(args.node)) as client:
         for event in client.stream_events(path):
+            if isinstance(event, dict) and "closed" in event and "topic" not in event:
+                raise CommandError(f"the node at {client.url} closed the watch: {event['closed']}")
             print(_dump(event), flush=True)
     raise CommandError(f"the node at {client.url} ended the watch (it is stopping)")
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    with Client(node_url(args.node)) as client:
+    with Client(node_target(args.node)) as client:
         info = client.request("GET", f"{API_PREFIX}/node")
     if args.json:
         print(_dump(info, pretty=True), flush=True)
@@ -588,6 +602,9 @@ def format_status(info: dict[str, Any], url: str) -> str:
     lines = []
     if info.get("insecure"):
         lines.append(f"!!! {info.get('security', 'INSECURE')} !!!")
+    rest = info.get("rest") or {}
+    if rest.get("address") and rest.get("loopback") is False:
+        lines.append(f"!!! {exposed_warning(rest['address'])} !!!")
     role = f", role {info['role']}" if info.get("role") else ""
     lines.append(f"node      {info['id']} ({info['name']}{role}) at {url}")
     if not info.get("insecure"):

@@ -150,9 +150,10 @@ def add_node_options(parser: argparse.ArgumentParser, *, rest_default: str | Non
         "--sync",
         choices=("full", "normal"),
         default="full",
-        help="full (default): every write is on disk (fsync) before it is sent, safe against"
-        " power loss; normal: no fsync per write, about 1 ms faster per put, safe against a"
-        " crash of the process but the last writes may be lost on power loss",
+        help="full (default): a write is sent to the team first, then fsynced before put"
+        " returns, so a put that returned survives power loss; normal: no fsync per write"
+        " (about 1 ms faster per put), safe against a crash of the process, but on power loss"
+        " the last writes may be lost from this disk (peers that got them send them back)",
     )
 
 

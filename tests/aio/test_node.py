@@ -280,7 +280,7 @@ class TagSealer:
         self.largest = max(self.largest, len(sealed))
         return sealed
 
-    def open(self, datagram: bytes) -> bytes:
+    def open(self, datagram: bytes, source: object = None, now: float | None = None) -> bytes:
         if len(datagram) < 16:
             raise SealFailure("short")
         if datagram[:16] != self.tag:

@@ -16,7 +16,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.api.conftest import MakeNode
+from tests.api.conftest import AUTH, TOKEN, MakeNode
 from tests.helpers import eventually
 from wmds.aio import Node
 from wmds.api import RestError, RestServer, create_app
@@ -108,6 +108,7 @@ async def test_put_get_keys_delete(client: httpx.AsyncClient, node: Node) -> Non
         "dot": dot,
         "tombstone": False,
         "siblings": [{"value": value, "dot": dot, "tombstone": False}],
+        "value_omitted": False,
         "written": dot,
     }
     got = (await client.get(f"{ITEM}/nodes/o1/location")).json()
@@ -132,6 +133,20 @@ async def test_put_get_keys_delete(client: httpx.AsyncClient, node: Node) -> Non
     assert_error(await client.delete(f"{ITEM}/nodes/o1/location"), 404)
     keys = await client.get(f"{API}/topics/team/keys", params={"prefix": "/nodes"})
     assert keys.json() == {"keys": ["/nodes/o2/location"]}
+
+
+async def test_a_write_answer_leaves_a_large_value_out(
+    client: httpx.AsyncClient, node: Node
+) -> None:
+    big = {"raw": {"$bytes": "A" * (100 * 1024)}, "n": 1}
+    put = (await client.put(f"{ITEM}/big", json=big)).json()
+    assert put["value_omitted"] is True and put["value"] is None
+    assert put["siblings"] == [{"value": None, "dot": put["dot"], "tombstone": False}]
+    assert put["written"] == put["dot"] and put["context"]
+    got = (await client.get(f"{ITEM}/big")).json()  # a read has it all
+    assert got["value"] == big and got["value_omitted"] is False
+    small = (await client.put(f"{ITEM}/small", json={"n": 2})).json()
+    assert small["value"] == {"n": 2} and small["value_omitted"] is False
 
 
 async def test_dot_segments_are_addressable_percent_encoded(client: httpx.AsyncClient) -> None:
@@ -232,6 +247,37 @@ async def test_bad_bodies(client: httpx.AsyncClient) -> None:
     assert_error(await client.put(f"{ITEM}/a", json=deep), 422, "deeper")
 
 
+@pytest.mark.parametrize(
+    ("body", "fragments"),
+    [
+        (b'{"x": 1e400}', ("1e400", "beyond the range of a 64-bit float")),
+        (b'{"x": -1e400}', ("-1e400", "beyond the range")),
+        (b'{"x": 1' + b"0" * 400 + b'.5}', ("403 characters", "beyond the range")),
+        (b'{"x": ' + b"9" * 5000 + b"}", ("integer too long", "64 bits")),
+        (b'{"x": -' + b"9" * 5000 + b"}", ("integer too long",)),
+        (b'{"x": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", ("nested too deep", "32 levels")),
+        (b'{"a":' * 50_000 + b"1" + b"}" * 50_000, ("nested too deep",)),
+        (b'{"x": Infinity}', ("Infinity", "finite")),
+        (b'{"x": 18446744073709551616}', ("does not fit in 64 bits",)),
+    ],
+    ids=["1e400", "-1e400", "long-float", "5000-digits", "-5000-digits", "deep-lists",
+         "deep-objects", "Infinity", "2**64"],
+)  # fmt: skip
+async def test_bodies_too_deep_or_with_huge_numbers_are_a_clear_422(
+    client: httpx.AsyncClient, node: Node, body: bytes, fragments: tuple[str, ...]
+) -> None:
+    headers = {"content-type": "application/json"}
+    response = await client.put(f"{ITEM}/huge", content=body, headers=headers)
+    assert_error(response, 422, *fragments)
+    assert "\n" not in response.json()["error"] and len(response.json()["error"]) < 200
+    assert node.topic("team").get("/huge") is None
+    # The same in a subscription's body (where a large but valid integer is no error).
+    if body.startswith(b'{"x"') and "does not fit" not in fragments[0]:
+        sub = body.replace(b'{"x"', b'{"topic": "t", "x"', 1)
+        response = await client.post(f"{API}/subscriptions", content=sub, headers=headers)
+        assert response.status_code == 422, response.text
+
+
 async def test_bad_keys_topics_and_prefixes(client: httpx.AsyncClient) -> None:
     assert_error(await client.put(f"{ITEM}/a//b", json={}), 422, "empty segment")
     assert_error(await client.put(f"{ITEM}/a/b/", json={}), 422, "empty segment")
@@ -246,8 +292,10 @@ async def test_bad_keys_topics_and_prefixes(client: httpx.AsyncClient) -> None:
 
 
 async def test_oversize_values_are_413(node: Node) -> None:
-    transport = httpx.ASGITransport(app=create_app(node, body_limit=8 * 1024 * 1024))
-    async with httpx.AsyncClient(transport=transport, base_url="http://wmds.test") as client:
+    transport = httpx.ASGITransport(app=create_app(node, token=TOKEN, body_limit=8 * 1024 * 1024))
+    async with httpx.AsyncClient(
+        transport=transport, base_url="http://wmds.test", headers=AUTH
+    ) as client:
         big = {"s": "x" * (4 * 1024 * 1024 + 100)}
         assert_error(await client.put(f"{ITEM}/big", json=big), 413, "over the limit", "4.0 MiB")
         bigger = {"s": "x" * (9 * 1024 * 1024)}
@@ -256,7 +304,7 @@ async def test_oversize_values_are_413(node: Node) -> None:
 
 
 async def test_a_streamed_body_over_the_limit_is_413(node: Node) -> None:
-    transport = httpx.ASGITransport(app=create_app(node, body_limit=1000))
+    transport = httpx.ASGITransport(app=create_app(node, token=TOKEN, body_limit=1000))
 
     async def chunks() -> AsyncIterator[bytes]:
         yield b'{"s": "'
@@ -264,7 +312,9 @@ async def test_a_streamed_body_over_the_limit_is_413(node: Node) -> None:
             yield b"x" * 200
         yield b'"}'
 
-    async with httpx.AsyncClient(transport=transport, base_url="http://wmds.test") as client:
+    async with httpx.AsyncClient(
+        transport=transport, base_url="http://wmds.test", headers=AUTH
+    ) as client:
         response = await client.put(
             f"{ITEM}/big", content=chunks(), headers={"content-type": "application/json"}
         )
@@ -283,8 +333,10 @@ async def test_topics_not_subscribed(client: httpx.AsyncClient) -> None:
 
 async def test_a_node_storing_every_topic(make_node: MakeNode) -> None:
     node = await make_node("omni")  # topics=None: every topic seen
-    transport = httpx.ASGITransport(app=create_app(node))
-    async with httpx.AsyncClient(transport=transport, base_url="http://wmds.test") as client:
+    transport = httpx.ASGITransport(app=create_app(node, token=TOKEN))
+    async with httpx.AsyncClient(
+        transport=transport, base_url="http://wmds.test", headers=AUTH
+    ) as client:
         assert (await client.get(f"{API}/topics")).json() == {"topics": [], "subscribe_all": True}
         assert (await client.get(f"{API}/topics/fresh/keys")).json() == {"keys": []}
         assert_error(await client.get(f"{API}/topics/fresh/items/a"), 404)
@@ -351,7 +403,7 @@ async def test_watch_streams_changes_made_on_another_node(
     bravo = await make_node("bravo", topics=frozenset({"team"}))
     queue: asyncio.Queue[dict[str, Any] | str] = asyncio.Queue()
     async with (
-        httpx.AsyncClient(base_url=served.url, timeout=5) as http,
+        httpx.AsyncClient(base_url=served.url, timeout=5, headers=AUTH) as http,
         http.stream("GET", f"{API}/topics/team/watch", params={"prefix": "/nodes"}) as response,
     ):
         assert response.status_code == 200
@@ -368,6 +420,7 @@ async def test_watch_streams_changes_made_on_another_node(
                 "topic": "team",
                 "key": "/nodes/b/location",
                 "value": {"x": 3, "raw": {"$bytes": "AQ=="}},
+                "value_omitted": False,
                 "dot": f"{bravo.node_id}:2",
                 "deleted": False,
                 "siblings": [
@@ -393,14 +446,14 @@ async def test_watch_streams_changes_made_on_another_node(
 
 
 async def test_watch_refuses_bad_prefixes(served: RestServer) -> None:
-    async with httpx.AsyncClient(base_url=served.url, timeout=5) as http:
+    async with httpx.AsyncClient(base_url=served.url, timeout=5, headers=AUTH) as http:
         response = await http.get(f"{API}/topics/team/watch", params={"prefix": "x y"})
         assert_error(response, 422)
 
 
 async def test_stopping_the_server_ends_open_streams(served: RestServer) -> None:
     async with (
-        httpx.AsyncClient(base_url=served.url, timeout=5) as http,
+        httpx.AsyncClient(base_url=served.url, timeout=5, headers=AUTH) as http,
         http.stream("GET", f"{API}/topics/team/watch") as response,
     ):
         lines = response.aiter_lines()
@@ -422,10 +475,10 @@ async def test_stopping_the_server_ends_open_streams(served: RestServer) -> None
 
 
 async def test_server_picks_a_free_port_and_answers(node: Node) -> None:
-    async with RestServer(create_app(node), "127.0.0.1", 0) as server:
+    async with RestServer(create_app(node, token=TOKEN), "127.0.0.1", 0) as server:
         assert server.port > 0
         assert server.url == f"http://127.0.0.1:{server.port}"
-        async with httpx.AsyncClient(base_url=server.url) as http:
+        async with httpx.AsyncClient(base_url=server.url, headers=AUTH) as http:
             assert (await http.get(f"{API}/node")).json()["id"] == node.node_id
     assert not server.running
 
@@ -435,8 +488,8 @@ async def test_a_port_in_use_is_a_clear_error(node: Node) -> None:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        server = RestServer(create_app(node), "127.0.0.1", port)
+        server = RestServer(create_app(node, token=TOKEN), "127.0.0.1", port)
         with pytest.raises(RestError, match=f"127.0.0.1:{port}.*in use"):
             await server.start()
     with pytest.raises(RestError, match=r"in 0\.\.65535"):
-        await RestServer(create_app(node), "127.0.0.1", 70000).start()
+        await RestServer(create_app(node, token=TOKEN), "127.0.0.1", 70000).start()

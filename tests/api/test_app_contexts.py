@@ -14,6 +14,7 @@ from typing import Any
 import httpx
 import pytest
 
+from tests.api.conftest import AUTH
 from tests.api.test_app import ITEM, assert_error
 from wmds.aio import Node
 from wmds.api import RestServer
@@ -231,7 +232,7 @@ async def test_watch_events_carry_the_context_of_what_they_show(
                 await events.put(json.loads(line[len("data: ") :]))
 
     async with (
-        httpx.AsyncClient(base_url=served.url, timeout=5) as http,
+        httpx.AsyncClient(base_url=served.url, timeout=5, headers=AUTH) as http,
         http.stream("GET", "/api/v1/topics/team/watch", params={"prefix": "/w"}) as stream,
     ):
         reader = asyncio.ensure_future(read(stream))

@@ -24,7 +24,9 @@ import httpx
 import pytest
 
 from tests.cli.test_cli import NodeProcess, free_port, private_net
+from tests.helpers import node_auth, node_token
 from wmds.api.client import (
+    RestAuthError,
     RestNotSubscribedError,
     RestStore,
     RestStoreError,
@@ -71,19 +73,22 @@ def _kill_all(started: list[NodeProcess]) -> None:
 
 
 @pytest.fixture(scope="module")
-def node_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """One node shared by the module's tests (each test uses keys of its own)."""
+def node_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """One node shared by the module's tests (each test uses keys of its own): its data
+    directory, where `RestStore` finds its URL and token."""
     cwd = tmp_path_factory.mktemp("rest-client")
     started: list[NodeProcess] = []
     try:
-        yield _start(started, cwd, "alpha", "alpha", private_net(), "127.0.0.1:0").wait_serving()
+        process = _start(started, cwd, "alpha", "alpha", private_net(), "127.0.0.1:0")
+        process.wait_serving()
+        yield process.data
     finally:
         _kill_all(started)
 
 
 @pytest.fixture
-def store(node_url: str) -> Iterator[RestStore]:
-    with RestStore(node_url, timeout=5.0, backoff=(0.05, 0.5)) as rest:
+def store(node_dir: Path) -> Iterator[RestStore]:
+    with RestStore(node_dir, timeout=5.0, backoff=(0.05, 0.5)) as rest:
         yield rest
 
 
@@ -168,14 +173,14 @@ def test_siblings_of_concurrent_writes_are_visible(spawn: Spawn) -> None:
     net, other = private_net(), private_net()
     alpha = spawn("alpha", "a", net)
     bravo = spawn("bravo", "b", other)
-    alpha_url, bravo_url = alpha.wait_serving(), bravo.wait_serving()
-    with RestStore(alpha_url) as a, RestStore(bravo_url) as b:
+    alpha.wait_serving(), bravo.wait_serving()
+    with RestStore(alpha.data) as a, RestStore(bravo.data) as b:
         a.topic("team").put("/door", {"open": True, "by": b"a"})
         b.topic("team").put("/door", {"open": False, "by": b"b"})
         b_id = b.node_id
     assert bravo.stop() == 0
-    bravo_url = spawn("bravo", "b", net).wait_serving()
-    with RestStore(alpha_url) as a, RestStore(bravo_url) as b:
+    spawn("bravo", "b", net).wait_serving()
+    with RestStore(alpha.data) as a, RestStore(bravo.data) as b:
 
         def both_held() -> bool:
             entry = a.topic("team").get("/door")
@@ -196,18 +201,18 @@ def test_siblings_of_concurrent_writes_are_visible(spawn: Spawn) -> None:
 # -- causal contexts --------------------------------------------------------------------------
 
 
-def test_a_read_carries_the_context_the_node_gave(store: RestStore, node_url: str) -> None:
+def test_a_read_carries_the_context_the_node_gave(store: RestStore, node_dir: Path) -> None:
     team = store.topic("team")
     team.put("/ctx/read", {"v": 1})
     entry = team.get("/ctx/read")
     assert entry is not None and entry.read_context is not None
-    raw = httpx.get(node_url + item_path("team", "/ctx/read"), timeout=5)
+    raw = httpx.get(store.url + item_path("team", "/ctx/read"), headers=node_auth(node_dir))
     assert entry.context == parse_context_token("team", "/ctx/read", raw.headers[HEADER])
     assert entry.context != VersionVector()
 
 
-def test_a_write_with_an_old_context_keeps_the_concurrent_one(node_url: str) -> None:
-    with RestStore(node_url) as mine, RestStore(node_url) as theirs:
+def test_a_write_with_an_old_context_keeps_the_concurrent_one(node_dir: Path) -> None:
+    with RestStore(node_dir) as mine, RestStore(node_dir) as theirs:
         key = "/ctx/rmw"
         mine.topic("team").put(key, {"n": 1})
         read = mine.topic("team").get(key)
@@ -236,8 +241,8 @@ def test_a_write_with_an_old_context_keeps_the_concurrent_one(node_url: str) -> 
         assert held is not None and held.versions == (winner, loser)
 
 
-def test_a_delete_with_an_old_context_keeps_the_concurrent_version(node_url: str) -> None:
-    with RestStore(node_url) as mine, RestStore(node_url) as theirs:
+def test_a_delete_with_an_old_context_keeps_the_concurrent_version(node_dir: Path) -> None:
+    with RestStore(node_dir) as mine, RestStore(node_dir) as theirs:
         key = "/ctx/rm"
         mine.topic("team").put(key, {"n": 1})
         read = mine.topic("team").get(key)
@@ -269,6 +274,14 @@ def test_a_context_the_node_cannot_have_given_is_refused(store: RestStore) -> No
     assert entry is not None and entry.value == {"v": 1} and not entry.conflict
 
 
+def test_a_large_put_returns_the_version_written_with_its_value(store: RestStore) -> None:
+    value = {"image": b"\x01" * (200 * 1024)}
+    record = store.topic("team").put("/large/a", value)  # the node does not echo it back
+    assert record.value == value and record.dot.node == store.node_id
+    entry = store.topic("team").get("/large/a")
+    assert entry is not None and entry.versions == (record,)
+
+
 def test_a_context_token_is_bound_to_its_item(store: RestStore) -> None:
     token = context_token("team", "/ctx/a", VersionVector({"alpha-1": 3}))
     assert parse_context_token("team", "/ctx/a", token) == VersionVector({"alpha-1": 3})
@@ -276,8 +289,8 @@ def test_a_context_token_is_bound_to_its_item(store: RestStore) -> None:
     assert response.status_code == 400 and "another item" in response.json()["error"]
 
 
-async def test_contexts_pass_through_the_watch(node_url: str) -> None:
-    with RestStore(node_url) as watcher, RestStore(node_url) as writer:
+async def test_contexts_pass_through_the_watch(node_dir: Path) -> None:
+    with RestStore(node_dir) as watcher, RestStore(node_dir) as writer:
         watch = watcher.topic("team").watch("/ctx/w")
         assert await watch.wait_connected(WAIT)
         first = writer.topic("team").put("/ctx/w/a", {"v": 1})
@@ -304,8 +317,8 @@ def test_the_client_does_not_load_the_server() -> None:
 # -- watch ------------------------------------------------------------------------------------
 
 
-async def test_watch_sees_a_write_of_another_client(node_url: str) -> None:
-    with RestStore(node_url) as watcher, RestStore(node_url) as writer:
+async def test_watch_sees_a_write_of_another_client(node_dir: Path) -> None:
+    with RestStore(node_dir) as watcher, RestStore(node_dir) as writer:
         watch = watcher.topic("team").watch("/w")
         assert await watch.wait_connected(WAIT)
         writer.topic("team").put("/other", {"skip": True})  # outside the prefix
@@ -340,8 +353,8 @@ def test_a_watch_made_outside_an_event_loop_starts_in_the_loop_that_reads_it(
         watch.close()
 
 
-async def test_closing_the_store_ends_its_watches(node_url: str) -> None:
-    store = RestStore(node_url)
+async def test_closing_the_store_ends_its_watches(node_dir: Path) -> None:
+    store = RestStore(node_dir)
     async with store.topic("team").watch("/x") as watch:
         assert await watch.wait_connected(WAIT)
         waiting = asyncio.ensure_future(anext(watch))
@@ -359,7 +372,8 @@ async def test_watch_reconnects_when_the_node_restarts(
     net, rest = private_net(), f"127.0.0.1:{free_port()}"
     first = spawn("alpha", "a", net, rest)
     url = first.wait_serving()
-    with RestStore(url, backoff=(0.05, 0.3)) as store:
+    token = first.token
+    with RestStore(first.data, backoff=(0.05, 0.3)) as store:
         store.topic("team").put("/r/kept", {"v": 1})
         store.topic("team").put("/r/gone", {"v": 1})
         watch = store.topic("team").watch("/r")
@@ -368,13 +382,16 @@ async def test_watch_reconnects_when_the_node_restarts(
         assert (await next_change(watch)).key == "/r/gone"
         await asyncio.to_thread(first.stop)
         assert not watch.connected or await _dropped(watch)
-        with RestStore(url) as offline, pytest.raises(RestStoreError, match="cannot reach"):
+        offline = RestStore(url, token=token)
+        with offline, pytest.raises(RestStoreError, match="cannot reach"):
             offline.topic("team").get("/r/kept")
 
         # While the watch cannot reach it, the node changes: /r/kept is rewritten and
         # /r/gone deleted (through a run of the node on another REST port).
         aside = spawn("alpha", "a", net)
-        with RestStore(await asyncio.to_thread(aside.wait_serving)) as other:
+        aside_url = await asyncio.to_thread(aside.wait_serving)
+        assert aside_url != url and aside.token == token  # the token is kept across runs
+        with RestStore(aside_url, token=token) as other:
             other.topic("team").put("/r/kept", {"v": 2})
             other.topic("team").delete("/r/gone")
         await asyncio.to_thread(aside.stop)
@@ -431,6 +448,47 @@ def test_a_bad_url_is_a_clear_error() -> None:
             _ = store.node_id
         with pytest.raises(RestStoreError, match="cannot reach node"):
             store.topic("team").put("/k", {"v": 1})
+
+
+def test_the_token_comes_from_the_data_dir_the_env_or_the_caller(
+    node_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("WMDS_TOKEN", raising=False)
+    token = node_token(node_dir)
+    with RestStore(node_dir) as by_dir, RestStore(node_dir / "node.json") as by_file:
+        url = by_dir.url
+        assert by_dir.node_id == by_file.node_id
+    with RestStore(url) as bare, pytest.raises(RestAuthError) as refused:
+        _ = bare.node_id
+    message = str(refused.value)
+    assert refused.value.status == 401 and "\n" not in message
+    assert f"node at {url} needs its token" in message
+    assert "data directory" in message and "WMDS_TOKEN" in message
+    with RestStore(url, token="x" * 43) as wrong, pytest.raises(RestAuthError, match="given"):
+        wrong.topics()
+    with RestStore(url, token=token) as given:
+        assert given.topics() is not None
+    monkeypatch.setenv("WMDS_TOKEN", token)
+    with RestStore(url) as from_env:
+        assert from_env.name == "alpha"
+    monkeypatch.setenv("WMDS_TOKEN", "y" * 43)  # set, it wins over the file's
+    with RestStore(node_dir) as overridden, pytest.raises(RestAuthError, match=r"\$WMDS_TOKEN"):
+        overridden.status()
+    with pytest.raises(RestStoreError, match="not a node URL"):
+        RestStore(node_dir / "nothing-here")
+
+
+async def test_a_watch_without_the_token_says_why_it_cannot_connect(
+    node_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("WMDS_TOKEN", raising=False)
+    with RestStore(node_dir) as good:
+        url = good.url
+    with RestStore(url, backoff=(0.05, 0.1)) as store:
+        watch = store.topic("team").watch("/w")
+        assert not await watch.wait_connected(1.0)
+        assert "needs its token" in watch.last_error
+        watch.close()
 
 
 def test_a_silent_node_is_a_timeout() -> None:

@@ -10,13 +10,14 @@ The `WM-Context` request header is an opaque token that a schema cannot generate
 request (positive mode) that carries one gets a real token of its item (of the empty context,
 which any write may carry); invalid requests keep what schemathesis made, which the node must
 refuse with a 4xx.
+
+Requests carry the node's token (`AUTH`); the schema declares it (a bearer scheme), so the
+requests schemathesis makes with tokens of its own are refused with a 401 the schema lists.
 """
 
 from __future__ import annotations
 
-import asyncio
 import tempfile
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -27,63 +28,19 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis.generation import GenerationMode
 
-from tests.api.conftest import node_config, random_net
-from wmds.aio import Node
-from wmds.api import RestServer, create_app
+from tests.api.conftest import AUTH, ServedNode
 from wmds.api.context_token import HEADER, context_token
 from wmds.core.vclock import VersionVector
 
 MAX_EXAMPLES = 40
-
-
-class ServedNode:
-    """A node and its REST server, running in a background thread's event loop."""
-
-    def __init__(self, data_dir: Path) -> None:
-        self.data_dir = data_dir
-        self.url = ""
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop: asyncio.Event | None = None
-        self._thread = threading.Thread(target=self._main, name="served-node", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-        if not self._ready.wait(15):
-            raise RuntimeError("the node did not start within 15 s")
-        if self._error is not None:
-            raise self._error
-
-    def stop(self) -> None:
-        if self._loop is not None and self._stop is not None:
-            self._loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(15)
-
-    def _main(self) -> None:
-        asyncio.run(self._serve())
-
-    async def _serve(self) -> None:
-        self._loop = asyncio.get_running_loop()
-        self._stop = asyncio.Event()
-        try:
-            config = node_config(random_net(), self.data_dir, "schema", topics=frozenset({"team"}))
-            async with Node(config) as node:
-                node.topic("team").put("/nodes/o1/location", {"x": 1.0, "raw": b"\x00\x01"})
-                async with RestServer(create_app(node), "127.0.0.1", 0) as server:
-                    self.url = server.url
-                    self._ready.set()
-                    await self._stop.wait()
-        except BaseException as exc:
-            self._error = exc
-            self._ready.set()
+SEEDED = {"x": 1.0, "raw": b"\x00\x01"}
 
 
 @pytest.fixture(scope="module")
 def served_url() -> Iterator[str]:
     with tempfile.TemporaryDirectory() as tmp:
         served = ServedNode(Path(tmp) / "node")
-        served.start()
+        served.start(lambda node: node.topic("team").put("/nodes/o1/location", SEEDED))
         try:
             yield served.url
         finally:
@@ -142,7 +99,24 @@ def test_operation_conforms_to_the_schema(
             # (schemathesis may hold the key percent-encoded; a key never holds '%' itself)
             topic, key = case.path_parameters["topic"], unquote(case.path_parameters["key"])
             case.headers[HEADER] = context_token(topic, "/" + key, VersionVector())
-        response = case.call_and_validate(base_url=served_url)
+        response = case.call_and_validate(base_url=served_url, headers=AUTH)
         assert response.status_code < 500, response.text
+
+    check()
+
+
+@pytest.mark.parametrize("label", [*OPERATIONS, "GET /api/v1/topics/{topic}/watch"])
+def test_without_the_token_every_operation_is_a_401_of_the_schema(
+    api_schema: Any, served_url: str, label: str
+) -> None:
+    operation = api_schema.find_operation_by_label(label)
+    assert operation is not None, label
+
+    @given(case=operation.as_strategy(generation_mode=GenerationMode.POSITIVE))
+    @settings(max_examples=5, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    def check(case: Any) -> None:
+        assert case.headers is not None and case.headers["Authorization"].startswith("Bearer ")
+        response = case.call_and_validate(base_url=served_url)  # its own, made-up token
+        assert response.status_code == 401, response.text
 
     check()

@@ -12,6 +12,7 @@ import json
 import os
 import queue
 import random
+import resource
 import signal
 import socket
 import stat
@@ -22,9 +23,11 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 
-from wmds.cli import DEFAULT_URL, item_path, main, node_url
+from tests.helpers import node_auth, node_token
+from wmds.cli import DEFAULT_URL, item_path, main, node_target, node_url
 
 TIMEOUT = 20.0
 
@@ -58,13 +61,15 @@ Wmds = Callable[..., subprocess.CompletedProcess[str]]
 def wmds(env: dict[str, str], tmp_path: Path) -> Wmds:
     """``wmds("get", "--node", url, "team", "/k")``: one client command, run to its end."""
 
-    def run(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
+    def run(
+        *args: str, stdin: str | None = None, extra_env: dict[str, str] | None = None
+    ) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
             [sys.executable, "-m", "wmds", *args],
             input=stdin,
             capture_output=True,
             text=True,
-            env=env,
+            env={**env, **(extra_env or {})},
             cwd=tmp_path,
             timeout=TIMEOUT,
         )
@@ -73,9 +78,24 @@ def wmds(env: dict[str, str], tmp_path: Path) -> Wmds:
 
 
 class NodeProcess:
-    """A `wmds run` process; `start()` returns once it printed its REST URL."""
+    """A `wmds run` process; `start()` returns once it printed its REST URL. `data` is its
+    data directory, `token` and `auth` its REST token and the header that carries it."""
 
-    def __init__(self, args: list[str], env: dict[str, str], cwd: Path) -> None:
+    def __init__(
+        self,
+        args: list[str],
+        env: dict[str, str],
+        cwd: Path,
+        *,
+        open_files: tuple[int, int] | None = None,
+    ) -> None:
+        """`open_files`: the (soft, hard) RLIMIT_NOFILE the process starts with."""
+        self.data = cwd / args[args.index("--data") + 1] if "--data" in args else cwd
+
+        def limit() -> None:
+            if open_files is not None:
+                resource.setrlimit(resource.RLIMIT_NOFILE, open_files)
+
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "wmds", "run", *args],
             stdout=subprocess.PIPE,
@@ -83,6 +103,7 @@ class NodeProcess:
             text=True,
             env=env,
             cwd=cwd,
+            preexec_fn=limit if open_files is not None else None,
         )
         self.lines: queue.Queue[str | None] = queue.Queue()
         self.stdout: list[str] = []
@@ -111,6 +132,14 @@ class NodeProcess:
                 return self.url
         self.stop(signal.SIGKILL)
         raise AssertionError(f"wmds run did not serve; stderr:\n{self.stderr}")
+
+    @property
+    def token(self) -> str:
+        return node_token(self.data)
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return node_auth(self.data)
 
     def stop(self, signum: int = signal.SIGTERM) -> int:
         if self.proc.poll() is None:
@@ -185,20 +214,33 @@ def test_two_nodes_replicate_through_the_cli(
     assert put.stdout.strip() == f"team /nodes/o1/location = {info['id']}:1"
 
     def replicated() -> bool:
-        got = wmds("get", "--node", bravo.url, "team", "nodes/o1/location")
+        got = wmds(  # a URL: the token comes from WMDS_TOKEN
+            "get", "--node", bravo.url, "team", "nodes/o1/location",
+            extra_env={"WMDS_TOKEN": bravo.token},
+        )  # fmt: skip
         return got.returncode == 0 and json.loads(got.stdout) == {"x": 1.5, "b": {"$bytes": "AQ=="}}
 
     until(replicated, "bravo has alpha's write")
     full = json.loads(wmds("get", "--node", "b", "--json", "team", "/nodes/o1/location").stdout)
     assert full["dot"] == f"{info['id']}:1" and len(full["siblings"]) == 1
-    keys = wmds("keys", "--node", bravo.url, "team", "--prefix", "/nodes")
+    keys = wmds("keys", "--node", "b", "team", "--prefix", "/nodes")
     assert keys.stdout.splitlines() == ["/nodes/o1/location"]
     from_stdin = wmds("put", "--node", "a", "--json", "team", "/notes/n1", "-", stdin='{"t": "hi"}')
     assert json.loads(from_stdin.stdout)["value"] == {"t": "hi"}, from_stdin.stderr
 
     # watch on bravo sees writes made on alpha, one JSON line each, until Ctrl-C.
     watcher = subprocess.Popen(
-        [sys.executable, "-m", "wmds", "watch", "--node", bravo.url, "team", "--prefix", "/pois"],
+        [
+            sys.executable,
+            "-m",
+            "wmds",
+            "watch",
+            "--node",
+            str(bravo.data),
+            "team",
+            "--prefix",
+            "/pois",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -215,7 +257,7 @@ def test_two_nodes_replicate_through_the_cli(
         threading.Thread(target=read, daemon=True).start()
         event = None
         for attempt in range(40):  # until the watch is connected and a write shows up
-            wmds("put", "--node", alpha.url, "team", f"/pois/p{attempt}", '{"label": "door"}')
+            wmds("put", "--node", "a", "team", f"/pois/p{attempt}", '{"label": "door"}')
             try:
                 event = json.loads(lines.get(timeout=0.3))
                 break
@@ -230,24 +272,24 @@ def test_two_nodes_replicate_through_the_cli(
     assert watcher.returncode == 0, watch_err
     assert "Traceback" not in watch_err
 
-    status = wmds("status", "--node", bravo.url)
+    status = wmds("status", "--node", "b")
     assert status.returncode == 0, status.stderr
     assert "sealed with team key" in status.stdout
     assert info["id"] in status.stdout and "pois caught up" in status.stdout
 
     def caught_up() -> bool:  # once alpha's next beacon announces its latest writes
-        return "team caught up" in wmds("status", "--node", bravo.url).stdout
+        return "team caught up" in wmds("status", "--node", "b").stdout
 
     until(caught_up, "bravo shows team caught up with alpha")
-    as_json = json.loads(wmds("status", "--node", bravo.url, "--json").stdout)
+    as_json = json.loads(wmds("status", "--node", "b", "--json").stdout)
     assert [peer["id"] for peer in as_json["peers"]] == [info["id"]]
     assert as_json["insecure"] is False
 
-    removed = wmds("rm", "--node", bravo.url, "team", "/nodes/o1/location")
+    removed = wmds("rm", "--node", "b/node.json", "team", "/nodes/o1/location")
     assert removed.returncode == 0, removed.stderr
 
     def deleted_on_alpha() -> bool:
-        got = wmds("get", "--node", alpha.url, "team", "/nodes/o1/location")
+        got = wmds("get", "--node", "a", "team", "/nodes/o1/location")
         return got.returncode == 1 and "not held" in got.stderr
 
     until(deleted_on_alpha, "alpha sees the delete")
@@ -266,10 +308,8 @@ def context_of(result: subprocess.CompletedProcess[str]) -> str:
 
 
 def test_contexts_through_the_cli(spawn: Callable[..., NodeProcess], wmds: Wmds) -> None:
-    url = spawn(
-        "--name", "ctx", "--data", "ctx", "--insecure", "--rest", "127.0.0.1:0", *private_net()
-    ).url
-    node = ["--node", url]
+    spawn("--name", "ctx", "--data", "ctx", "--insecure", "--rest", "127.0.0.1:0", *private_net())
+    node = ["--node", "ctx"]
     assert wmds("put", *node, "team", "/k", '{"v": 1}').returncode == 0
     read = wmds("get", *node, "--context", "team", "/k")
     assert read.returncode == 0, read.stderr
@@ -343,8 +383,182 @@ def test_an_insecure_node_says_so_and_stops_on_sigint(
         "--name", "loud", "--data", "loud", "--insecure", "--rest", "127.0.0.1:0", *private_net()
     )
     info = json.loads((tmp_path / "loud" / "node.json").read_text())
-    assert json.loads(wmds("status", "--node", again.url, "--json").stdout)["id"] == info["id"]
+    status = wmds("status", "--node", again.url, "--json", extra_env={"WMDS_TOKEN": again.token})
+    assert json.loads(status.stdout)["id"] == info["id"]
     assert again.stop() == 0
+
+
+# -- the REST token ---------------------------------------------------------------------------
+
+
+def test_the_token_is_private_and_kept_across_restarts(
+    spawn: Callable[..., NodeProcess], tmp_path: Path
+) -> None:
+    args = ("--name", "tok", "--data", "tok", "--insecure", "--rest", "127.0.0.1:0")
+    first = spawn(*args, *private_net())
+    node_file = tmp_path / "tok" / "node.json"
+    assert stat.S_IMODE(node_file.stat().st_mode) == 0o600
+    token = first.token
+    assert len(token) >= 43  # 32 random bytes, base64url
+    assert first.stop() == 0
+    node_file.chmod(0o644)  # as an older version left it: the next start makes it private
+    again = spawn(*args, *private_net())
+    assert again.token == token
+    assert stat.S_IMODE(node_file.stat().st_mode) == 0o600
+    assert not list((tmp_path / "tok").glob(".node.json*"))
+    response = httpx.get(f"{again.url}/api/v1/topics", headers=again.auth, timeout=5)
+    assert response.status_code == 200
+    other = spawn(
+        "--name", "tok2", "--data", "tok2", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    )
+    assert other.token != token
+
+
+def test_clients_need_the_token_and_say_how_to_give_it(
+    spawn: Callable[..., NodeProcess], wmds: Wmds, tmp_path: Path
+) -> None:
+    net = private_net()
+    alpha = spawn("--name", "alpha", "--data", "a", "--insecure", "--rest", "127.0.0.1:0", *net)
+    bravo = spawn("--name", "bravo", "--data", "b", "--insecure", "--rest", "127.0.0.1:0", *net)
+    url = alpha.url
+
+    # By the data directory (or its node.json) the token is found; by a bare URL it is not.
+    assert wmds("put", "--node", "a", "team", "/t", '{"v": 1}').returncode == 0
+    assert wmds("get", "--node", "a/node.json", "team", "/t").stdout.strip() == '{"v":1}'
+    bare = wmds("get", "--node", url, "team", "/t")
+    one_line_error(bare, 1, f"node at {url} needs its token")
+    assert "--node DIR" in bare.stderr and "WMDS_TOKEN" in bare.stderr
+    # $WMDS_TOKEN gives it with a URL, and wins over the file's when set.
+    with_env = wmds("get", "--node", url, "team", "/t", extra_env={"WMDS_TOKEN": alpha.token})
+    assert with_env.returncode == 0, with_env.stderr
+    wrong = wmds("status", "--node", "a", extra_env={"WMDS_TOKEN": bravo.token})
+    one_line_error(wrong, 1, f"node at {url} refused the token in $WMDS_TOKEN")
+    # A node.json whose address another node holds now: the message names both.
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    info = json.loads((tmp_path / "a" / "node.json").read_text())
+    (moved / "node.json").write_text(json.dumps({**info, "rest": bravo.url}))
+    stale = wmds("keys", "--node", str(moved), "team")
+    one_line_error(stale, 1, f"node at {bravo.url} refused the token of {moved / 'node.json'}")
+    assert f"(node {info['id']} (alpha))" in stale.stderr and "--node DIR" in stale.stderr
+    # The watch stream needs it too.
+    one_line_error(wmds("watch", "--node", url, "team"), 1, "needs its token")
+    # No command reached the node without the token: nothing was written by them.
+    keys = wmds("keys", "--node", "a", "team")
+    assert keys.stdout.split() == ["/t"], keys.stderr
+
+
+def test_the_rest_api_refuses_requests_without_the_token(
+    spawn: Callable[..., NodeProcess],
+) -> None:
+    node = spawn(
+        "--name", "gate", "--data", "g", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    )
+    api = f"{node.url}/api/v1"
+    routes = [  # one of each kind: node, topics, keys, items, watch, subscriptions
+        ("GET", f"{api}/node", None),
+        ("GET", f"{api}/topics", None),
+        ("GET", f"{api}/topics/team/keys", None),
+        ("GET", f"{api}/topics/team/items/k", None),
+        ("PUT", f"{api}/topics/team/items/k", {"v": 1}),
+        ("DELETE", f"{api}/topics/team/items/k", None),
+        ("GET", f"{api}/topics/team/watch", None),
+        ("POST", f"{api}/subscriptions", {"topic": "extra"}),
+        ("DELETE", f"{api}/subscriptions/team", None),
+        ("GET", f"{node.url}/docs", None),
+    ]
+    wrong = {"Authorization": "Bearer " + "x" * 43}
+    for headers in ({}, wrong, {"Authorization": node.token}):  # none, wrong, no scheme
+        for method, url, body in routes:
+            response = httpx.request(method, url, json=body, headers=headers, timeout=5)
+            assert response.status_code == 401, (method, url, response.text)
+            assert list(response.json()) == ["error"] and "\n" not in response.json()["error"]
+            assert response.headers["www-authenticate"] == "Bearer"
+    assert "token" in httpx.get(f"{api}/node", timeout=5).json()["error"]
+    assert "wrong token" in httpx.get(f"{api}/node", headers=wrong, timeout=5).json()["error"]
+    schema = httpx.get(f"{node.url}/openapi.json", timeout=5)  # the only open route
+    assert schema.status_code == 200
+    assert schema.json()["components"]["securitySchemes"]["nodeToken"]["scheme"] == "bearer"
+    # Nothing of those requests was done, and the open schema tells nothing of the node.
+    info = httpx.get(f"{api}/node", headers=node.auth, timeout=5).json()
+    assert info["id"] not in schema.text and node.token not in schema.text
+    assert info["topics"] == [] and info["subscribe_all"] is True
+    assert httpx.get(f"{api}/topics/team/keys", headers=node.auth, timeout=5).json()["keys"] == []
+
+
+def test_watch_says_why_the_node_closed_it(
+    spawn: Callable[..., NodeProcess], env: dict[str, str], tmp_path: Path
+) -> None:
+    node = spawn(
+        "--name", "w", "--data", "w", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    )
+    watcher = subprocess.Popen(
+        [sys.executable, "-m", "wmds", "watch", "--node", "w", "team"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
+    try:
+        until(lambda: httpx.get(f"{node.url}/api/v1/node", headers=node.auth, timeout=5).json()[
+            "rest"]["watch_streams"] == 1, "the watch is open")  # fmt: skip
+        assert node.stop(signal.SIGTERM) == 0
+        _, err = watcher.communicate(timeout=TIMEOUT)
+    finally:
+        if watcher.poll() is None:
+            watcher.kill()
+    assert watcher.returncode == 1
+    assert err.strip().splitlines() == [
+        f"wmds watch: error: the node at {node.url} closed the watch: the node is stopping"
+    ]
+
+
+def test_a_loopback_node_refuses_other_hosts(spawn: Callable[..., NodeProcess]) -> None:
+    """DNS rebinding: a page of evil.example whose name now resolves to 127.0.0.1."""
+    node = spawn(
+        "--name", "dns", "--data", "d", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    )
+    port = node.url.rsplit(":", 1)[1]
+    url = f"{node.url}/api/v1/topics"
+    for host in ("evil.example", f"evil.example:{port}", "10.0.0.5", f"127.0.0.1.evil:{port}"):
+        refused = httpx.get(url, headers={**node.auth, "Host": host}, timeout=5)
+        assert refused.status_code == 421, (host, refused.text)
+        assert "DNS rebinding" in refused.json()["error"] and list(refused.json()) == ["error"]
+    for host in (
+        f"127.0.0.1:{port}",
+        f"localhost:{port}",
+        "localhost",
+        f"[::1]:{port}",
+        "127.1.2.3",
+    ):
+        assert httpx.get(url, headers={**node.auth, "Host": host}, timeout=5).status_code == 200
+    assert (
+        httpx.get(f"{node.url}/openapi.json", headers={"Host": "evil.example"}).status_code == 421
+    )
+
+
+def test_status_says_loudly_when_rest_is_not_on_loopback(
+    spawn: Callable[..., NodeProcess], wmds: Wmds
+) -> None:
+    node = spawn(
+        "--name", "wide", "--data", "w", "--insecure", "--rest", "0.0.0.0:0", *private_net()
+    )
+    port = node.url.rsplit(":", 1)[1]
+    status = wmds("status", "--node", "w")
+    assert status.returncode == 0, status.stderr
+    warning = (
+        f"!!! REST is served on 0.0.0.0:{port}, not on loopback: anyone who can reach that"
+        " address and holds the token can read and write this node's world model !!!"
+    )
+    assert warning in status.stdout.splitlines()
+    assert node.stop() == 0
+    assert f"warning: REST is served on http://0.0.0.0:{port}, not on loopback" in node.stderr
+    loopback = spawn(
+        "--name", "near", "--data", "n", "--insecure", "--rest", "127.0.0.1:0", *private_net()
+    )
+    assert "not on loopback" not in wmds("status", "--node", "n").stdout
+    assert loopback.stop() == 0
 
 
 def test_runtime_failures_of_run_are_one_line(wmds: Wmds, tmp_path: Path) -> None:
@@ -467,6 +681,14 @@ def test_where_clients_find_the_node(tmp_path: Path, monkeypatch: pytest.MonkeyP
     assert node_url(None, {"WMDS_NODE": str(data)}) == "http://127.0.0.1:7"
     (tmp_path / "node.json").write_text(json.dumps({"rest": "http://127.0.0.1:6"}))
     assert node_url(None, {}) == "http://127.0.0.1:6"
+    # The token: the node.json's, unless $WMDS_TOKEN is set; a URL has none of its own.
+    token, other = "t" * 43, "o" * 43
+    (data / "node.json").write_text(json.dumps({"rest": "http://127.0.0.1:7", "token": token}))
+    assert node_target(str(data), {}).token == token
+    assert node_target(str(data), {"WMDS_TOKEN": other}).token == other
+    assert node_target("http://127.0.0.1:7", {}).token is None
+    assert node_target("http://127.0.0.1:7", {"WMDS_TOKEN": other}).token == other
+    assert node_target(None, {}).token is None  # ./node.json holds none
 
 
 def test_item_paths_keep_every_key_addressable() -> None:

@@ -280,10 +280,14 @@ def test_role_keys_are_listed_in_the_palette() -> None:
     assert o.POIS  # the ontology is importable alongside
 
 
-async def test_attached_console_acts_through_the_rest_api(tmp_path: Path) -> None:
-    """``--attach URL``: the console's session over a `RestStore` of a `wmds run` process."""
+async def test_attached_console_acts_through_the_rest_api(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--attach DIR``: the console's session over a `RestStore` of a `wmds run` process,
+    found (URL and token) by its data directory; a bare URL without the token is refused."""
     from tests.api.test_client import _env
     from tests.cli.test_cli import NodeProcess, private_net
+    from wm_console.cli import parse_args, run_console
     from wmds.api.client import RestStore
 
     args = ["--name", "cmdr", "--role", "commander", "--data", "cmdr", "--insecure"]
@@ -292,14 +296,21 @@ async def test_attached_console_acts_through_the_rest_api(tmp_path: Path) -> Non
     )
     try:
         url = await asyncio.to_thread(process.wait_serving)
-        store = RestStore(url, timeout=5.0)
+        monkeypatch.delenv("WMDS_TOKEN", raising=False)
+        assert await run_console(parse_args(["--role", "analyst", "--attach", url]), None) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"node at {url} needs its token" in err[0], err
+        assert "--attach DIR" in err[0] and "WMDS_TOKEN" in err[0]
+
+        store = RestStore(process.data, timeout=5.0)
+        assert store.url == url
         app = ConsoleApp(ConsoleSession(store, None, role="commander"), on_exit=_closer(store))
         async with app.run_test(size=SIZE) as pilot:
             assert isinstance(app.screen, CommanderScreen)
             await pilot.press("a", "o")
             indicator = app.screen.query_one(OperationIndicator)
             await until(pilot, lambda: indicator.has_class("-running"))
-        with RestStore(url, timeout=5.0) as other:
+        with RestStore(url, token=process.token, timeout=5.0) as other:
             operation = WorldModel(other).operation()
             assert operation is not None and operation.running
     finally:

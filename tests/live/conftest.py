@@ -25,6 +25,8 @@ from typing import Any, Protocol
 import httpx
 import pytest
 
+from tests.helpers import node_auth
+
 START_TIMEOUT = 20.0  # s for a node to print its REST URL
 STOP_TIMEOUT = 10.0
 API = "/api/v1"
@@ -61,7 +63,7 @@ class LiveNode:
         self.proc: subprocess.Popen[str] | None = None
         self.url = ""
         self.stderr_path = cwd / f"{name}.stderr"
-        self.client = httpx.Client(timeout=5.0)
+        self.client = httpx.Client(timeout=5.0)  # with the node's token once it serves
 
     # -- process --------------------------------------------------------------------------
 
@@ -97,6 +99,7 @@ class LiveNode:
                 break
             if line.startswith("REST "):
                 self.url = line.split()[1].rstrip("/")
+                self.client.headers.update(node_auth(self.data))  # kept across restarts
                 return self
         self.kill()
         raise AssertionError(f"{self.name} did not serve; stderr:\n{self.stderr()}")

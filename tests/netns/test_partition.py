@@ -144,13 +144,14 @@ class Net:
                 reader.join(timeout=TIMEOUT)
 
     def wmds(self, name: str, *args: str) -> subprocess.CompletedProcess[str]:
-        """A `wmds` client command run inside host `name`'s namespace, against its node."""
+        """A `wmds` client command run inside host `name`'s namespace, against its node (found
+        by its data directory: its URL and REST token)."""
         host = self.hosts[name]
         command, *rest = args
         return subprocess.run(
             [
                 *("ip", "netns", "exec", host.ns, sys.executable, "-m", "wmds", command),
-                *("--node", host.url, *rest),
+                *("--node", str(self.cwd / name), *rest),
             ],
             capture_output=True,
             text=True,

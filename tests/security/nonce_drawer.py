@@ -1,24 +1,31 @@
-"""A nonce drawer for the SIGKILL test: draws counters as fast as it can until killed.
+"""A nonce drawer for the SIGKILL test: seals datagrams as fast as it can until killed.
 
-Run as ``python nonce_drawer.py PATH BLOCK``. It opens a `FileNonceSource` on PATH with blocks
-of BLOCK counters and prints every counter it draws (flushed), so each printed line is a counter
-that may have sealed a datagram. It stops by itself after `LIMIT` counters as a safety net.
+Run as ``python nonce_drawer.py STORE BLOCK``. It opens the node store STORE (node id ``r1``),
+attaches a `StoreNonceSource` with blocks of BLOCK counters to it, and prints the counter of
+every datagram it seals (flushed), so each printed line is a counter that went out. It stops by
+itself after `LIMIT` datagrams as a safety net.
 """
 
 from __future__ import annotations
 
 import sys
 
-from wmds.security import FileNonceSource
+from wmds.security import StoreNonceSource, TeamSealer
+from wmds.storage import SqliteStorage
 
 LIMIT = 2_000_000
+KEY = bytes(range(32))
 
 
 def main(path: str, block: int) -> None:
     out = sys.stdout
-    with FileNonceSource(path, block=block) as nonces:
+    with SqliteStorage(path, node_id="r1") as storage:
+        nonces = StoreNonceSource(block=block)
+        assert nonces.attach(storage)
+        sealer = TeamSealer(KEY, "r1", nonces)
         for _ in range(LIMIT):
-            out.write(f"{nonces.next()}\n")
+            sealed = sealer.seal(b"x")
+            out.write(f"{int.from_bytes(sealed[8:16], 'big')}\n")
             out.flush()
 
 

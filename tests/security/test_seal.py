@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -24,7 +26,7 @@ KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 
 
-def sealer(node: str = "r1", key: bytes = KEY, start: int = 1, **kw: int) -> TeamSealer:
+def sealer(node: str = "r1", key: bytes = KEY, start: int = 1, **kw: Any) -> TeamSealer:
     return TeamSealer(key, node, MemoryNonceSource(start), **kw)
 
 

@@ -10,14 +10,15 @@ from wmds.core import PeerJoined, Replica, ReplicaConfig
 from wmds.core.codec import decode, peek_type
 from wmds.security import (
     DatagramSealer,
-    FileNonceSource,
     MemoryNonceSource,
     PlainSealer,
     SealError,
+    StoreNonceSource,
     TeamSealer,
     make_sealer,
     resolve_team_key,
 )
+from wmds.storage import SqliteStorage
 
 T = "poi"
 KEY = bytes(range(32))
@@ -41,7 +42,8 @@ def relay(
         if due is None or due > now:
             break
         src.handle_timer(due)
-    delivered, dropped = [], []
+    delivered: list[str] = []
+    dropped: list[str] = []
     for plaintext, _dest in src.datagrams_to_send(now):
         sealed = src_sealer.seal(plaintext)
         assert len(sealed) == len(plaintext) + src_sealer.overhead
@@ -121,14 +123,17 @@ def test_make_sealer_for_a_node(tmp_path: Path) -> None:
     resolved = resolve_team_key(None, False, {"WMDS_CONFIG_DIR": str(tmp_path / "cfg")})
     data = tmp_path / "data"
     data.mkdir()
-    sealer, nonces = make_sealer(resolved, "r1", data)
-    assert isinstance(sealer, TeamSealer) and isinstance(nonces, FileNonceSource)
-    first = sealer.seal(b"x")
-    nonces.close()
-    sealer2, nonces2 = make_sealer(resolved, "r1", data)  # restarted on the same data directory
-    assert nonces2 is not None
-    second = sealer2.seal(b"y")
-    assert int.from_bytes(second[8:16], "big") > int.from_bytes(first[8:16], "big")
-    nonces2.close()
+    with SqliteStorage(data / "node.db", node_id="r1") as storage:
+        sealer, nonces = make_sealer(resolved, "r1", data)
+        assert isinstance(sealer, TeamSealer) and isinstance(nonces, StoreNonceSource)
+        assert nonces.attach(storage)  # the node attaches its store before sealing
+        first = sealer.seal(b"x")
+        nonces.close()
+    with SqliteStorage(data / "node.db", node_id="r1") as storage:  # restarted
+        sealer2, nonces2 = make_sealer(resolved, "r1", data)
+        assert nonces2 is not None and nonces2.attach(storage)
+        second = sealer2.seal(b"y")
+        assert int.from_bytes(second[8:16], "big") > int.from_bytes(first[8:16], "big")
+        nonces2.close()
     plain, none = make_sealer(resolve_team_key(None, True, {}), "r1", data)
     assert isinstance(plain, PlainSealer) and none is None

@@ -722,3 +722,93 @@ def test_the_write_ahead_log_is_reserved_once_so_commits_overwrite_it(tmp_path: 
     ]
     with SqliteStorage(tmp_path / "b.db", synchronous="NORMAL"):
         assert Path(f"{tmp_path / 'b.db'}-wal").stat().st_size < WAL_RESERVE  # no fsync to spare
+
+
+# -- private files, the nonce mark, a new node id --------------------------------------------
+
+
+def test_a_new_store_is_private_whatever_the_umask(tmp_path: Path) -> None:
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        a, storage = open_replica(tmp_path / "a.db", config("a"))
+        a.put("objects", "/o", {"v": 1}, 0)
+        persist(a, storage)
+        files = sorted(tmp_path.iterdir())
+        assert [p.name for p in files] == ["a.db", "a.db-wal"]
+        assert {stat.S_IMODE(p.stat().st_mode) for p in files} == {0o600}
+        storage.close()
+    finally:
+        os.umask(old)
+
+
+def test_the_nonce_mark_is_born_with_the_node_id_and_only_rises(tmp_path: Path) -> None:
+    path = tmp_path / "a.db"
+    with SqliteStorage(path) as storage:
+        assert storage.seal_mark() is None  # no node id, no mark
+        with pytest.raises(StorageError, match="no node id"):
+            storage.reserve_seal_mark(5)
+        storage.claim_node_id("a")
+        assert storage.seal_mark() == 1
+        storage.reserve_seal_mark(65537)
+        storage.reserve_seal_mark(10)  # never lowered
+        assert storage.seal_mark() == 65537
+        for bad in (0, 2**64 + 1, "7"):
+            with pytest.raises(ValueError, match="nonce mark"):
+                storage.reserve_seal_mark(bad)  # type: ignore[arg-type]
+    with SqliteStorage(path) as storage:
+        assert storage.seal_mark() == 65537
+        storage.reserve_seal_mark(2**64)  # every counter used: beyond SQLite's integers
+        assert storage.seal_mark() == 2**64
+    assert rows(path, "SELECT value FROM meta WHERE name = 'seal_mark'") == [(str(2**64),)]
+    conn = sqlite3.connect(path)
+    with conn:
+        conn.execute("DELETE FROM meta WHERE name = 'node_id'")  # by hand
+    conn.close()
+    with SqliteStorage(path, node_id="a") as storage:
+        assert storage.seal_mark() == 2**64  # claimed again: the mark left is kept
+
+
+def test_a_reservation_is_synced_in_normal_mode_too(tmp_path: Path) -> None:
+    """With --sync normal a commit may be lost on power loss; a lost reservation would let
+    the next run reuse the counters of its block, so the reservation's commit is synced."""
+    with SqliteStorage(tmp_path / "a.db", node_id="a", synchronous="NORMAL") as storage:
+        statements: list[str] = []
+        conn = storage._open_conn()
+        conn.set_trace_callback(statements.append)
+        storage.reserve_seal_mark(100)
+        conn.set_trace_callback(None)
+        full = statements.index("PRAGMA synchronous = FULL")
+        commit = statements.index("COMMIT")
+        assert full < commit < statements.index("PRAGMA synchronous = NORMAL")
+        assert conn.execute("PRAGMA synchronous").fetchone()[0] == 1  # NORMAL again
+
+
+def test_a_store_given_a_new_node_id_keeps_its_data_and_starts_the_id_afresh(
+    tmp_path: Path,
+) -> None:
+    from wmds.storage import start_replica
+
+    path = tmp_path / "a.db"
+    a, storage = open_replica(path, config("a"))
+    for i in range(3):
+        a.put("objects", f"/o{i}", {"i": i}, 0)
+    persist(a, storage)
+    crash(storage)  # an unclean stop too: the new id still starts in epoch 0
+    with SqliteStorage(path) as storage:
+        storage.reserve_seal_mark(999)
+        with pytest.raises(StorageError, match="already belongs"):
+            storage.take_new_node_id("a")
+        storage.take_new_node_id("b")
+        assert storage.node_id == "b" and storage.seal_mark() == 1
+        b = start_replica(storage, config("b"))
+        assert b.origin == "b"
+        assert {r.dot for r in b.store("objects").records()} == {Dot("a", n) for n in (1, 2, 3)}
+        assert b.put("objects", "/o0", {"i": 9}, 0).dot == Dot("b", 1)
+        with pytest.raises(StorageError, match="during a run"):
+            storage.take_new_node_id("c")
+        persist(b, storage)
+    with pytest.raises(StorageError, match="holds the data of node 'b'"):
+        SqliteStorage(path, node_id="a")

@@ -17,6 +17,12 @@ datagrams, the timer, a local write) the node:
 5. re-arms the timer from `replica.get_timer()`.
 While saves fail, nothing is sent until one succeeds.
 
+At start the node makes its data directory private (0700, its files 0600: `make_private`,
+with one warning line for what it fixed), opens its store once, and attaches its sealer's
+nonce counters to it (`wmds.aio.sealing.CounterUser`); a store holding a node id without a
+nonce mark is given a new node id first (docs/security.md §3). Each received datagram is
+opened with its source address and the time, so a sealer can throttle a source of forgeries.
+
 Receiving uses ``loop.add_reader`` and reads until the socket is empty (a batch is capped at
 `READ_BATCH` so other tasks keep running; the reader fires again at once). The node and its
 handles are not thread-safe: call them from the event loop's thread.
@@ -30,15 +36,23 @@ import ipaddress
 import logging
 import os
 import socket
+import stat
 from collections import Counter, deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from wmds.aio.config import NodeConfig, new_node_id
 from wmds.aio.errors import NodeError
-from wmds.aio.sealing import Closeable, DatagramSealer, drop_reason, make_node_sealer
+from wmds.aio.sealing import (
+    Closeable,
+    CounterUser,
+    DatagramSealer,
+    drop_reason,
+    make_node_sealer,
+)
 from wmds.aio.sockets import NodeSockets, is_loopback, open_sockets
 from wmds.aio.watch import WATCH_MAXSIZE, Watch
 from wmds.core.events import KeyChanged
@@ -51,7 +65,7 @@ from wmds.core.messages import Address
 from wmds.core.record import Entry, Record
 from wmds.core.replica import Replica
 from wmds.core.vclock import VersionVector
-from wmds.storage import SqliteStorage, StorageError, open_replica, persist
+from wmds.storage import SqliteStorage, StorageError, persist, start_replica
 
 log = logging.getLogger("wmds.aio")
 
@@ -176,19 +190,25 @@ class Node:
         self._prepare_data_dir()
         sockets = open_sockets(config.socket_options())
         resource: Closeable | None = None
+        storage: SqliteStorage | None = None
         try:
             address = sockets.unicast_address
-            node_id = self._stored_node_id() or new_node_id(config.name)
-            sealer, resource = make_node_sealer(config.sealer, node_id, config.data_dir)
-            replica, storage = open_replica(
-                config.db_path,
-                config.replica_config(node_id, address, sealer.overhead),
-                synchronous=config.synchronous,
+            storage = SqliteStorage(config.db_path, synchronous=config.synchronous)
+            storage.claim_node_id(storage.node_id or new_node_id(config.name))
+            sealer, resource = self._make_sealer(storage)
+            assert storage.node_id is not None
+            node_id = storage.node_id
+            replica = start_replica(
+                storage, config.replica_config(node_id, address, sealer.overhead)
             )
         except BaseException:
             sockets.close()
-            if resource is not None:
-                resource.close()
+            try:
+                if storage is not None:
+                    storage.close()
+            finally:
+                if resource is not None:
+                    resource.close()
             raise
         self._sealer, self._seal_resource = sealer, resource
         self._loop, self._sockets = loop, sockets
@@ -286,9 +306,14 @@ class Node:
         await self.stop()
 
     def _prepare_data_dir(self) -> None:
+        """Create the data directory (mode 0700) or check it, and make it and every file in
+        it private (0700, 0600), saying in one warning line what had to be fixed."""
         path = self.config.data_dir
+        created = not path.exists()
         try:
-            path.mkdir(parents=True, exist_ok=True)
+            path.mkdir(mode=0o700, parents=True, exist_ok=True)
+            if created:
+                os.chmod(path, 0o700)  # mkdir's mode is masked by the umask
         except FileExistsError:
             raise NodeError(f"data directory {path} exists but is not a directory") from None
         except OSError as exc:
@@ -303,13 +328,47 @@ class Node:
                 f"data directory {path} is not writable by this user"
                 " (give a directory this user can write with --data)"
             )
+        notes = make_private(path)
+        if notes:
+            log.warning("%s", "; ".join(notes))
 
-    def _stored_node_id(self) -> str | None:
-        """The node id kept in the data file, if it exists and one was claimed."""
-        if not self.config.db_path.exists():
-            return None
-        with SqliteStorage(self.config.db_path, synchronous=self.config.synchronous) as storage:
-            return storage.node_id
+    def _make_sealer(self, storage: SqliteStorage) -> tuple[DatagramSealer, Closeable | None]:
+        """The sealer for the store's node id, its counters attached to the store.
+
+        A store that holds a node id but no nonce mark (written by an earlier version whose
+        counter file is gone or corrupt) cannot tell which counters that id used: sealing as
+        it again could reuse nonces, so the store is given a new node id, its data kept.
+        """
+        config = self.config
+        for attempt in range(2):
+            node_id = storage.node_id
+            assert node_id is not None
+            sealer, resource = make_node_sealer(config.sealer, node_id, config.data_dir)
+            if not isinstance(resource, CounterUser):
+                return sealer, resource
+            try:
+                attached = resource.attach(storage)
+            except BaseException:
+                resource.close()
+                raise
+            if attached:
+                return sealer, resource
+            resource.close()
+            if attempt:
+                break
+            new_id = new_node_id(config.name)
+            storage.take_new_node_id(new_id)
+            log.warning(
+                "node %s continues as node %s, its data kept: its store %s holds no nonce"
+                " counter mark (a store of an earlier version whose seal.counter is missing or"
+                " corrupt, or a mark deleted after a restore), so sealing as %s again could"
+                " reuse nonces",
+                node_id,
+                new_id,
+                storage.path,
+                node_id,
+            )
+        raise NodeError(f"{storage.path}: cannot keep the nonce counter mark of this node")
 
     # -- identity and state ----------------------------------------------------------------
 
@@ -375,6 +434,7 @@ class Node:
         check_topic(topic)
         if topic in replica.topics:
             return
+        replica.check_subscribe(topic)  # the cap holds for a topic the data file still has
         if topic in storage.skipped_topics:
             storage.load_topic(replica, topic)
         else:
@@ -530,7 +590,7 @@ class Node:
                     self._ignored["own"] += 1  # our own multicast, looped back
                     continue
                 try:
-                    plain = open_(data)
+                    plain = open_(data, addr, now)
                 except Exception as exc:
                     self._dropped[drop_reason(exc)] += 1
                     continue
@@ -757,3 +817,42 @@ class Node:
 
 def _errno_name(exc: OSError) -> str:
     return errno.errorcode.get(exc.errno or 0, "oserror")
+
+
+def make_private(directory: Path) -> list[str]:
+    """Take every permission of others (group, world) from `directory` and from each regular
+    file in it (links are left alone); one note per change, and per change that did not take
+    (a file of another user, a file system without Unix permissions)."""
+    notes: list[str] = []
+
+    def fix(path: Path, what: str, mode: int) -> None:
+        if not mode & 0o077:
+            return
+        wanted = mode & ~0o077
+        try:
+            os.chmod(path, wanted)
+            now = stat.S_IMODE(os.stat(path).st_mode)
+        except OSError as exc:
+            notes.append(
+                f"{what} is {mode:04o} and cannot be made {wanted:04o}"
+                f" ({exc.strerror or exc}): other users may read it"
+            )
+            return
+        if now & 0o077:
+            notes.append(
+                f"{what} stays {now:04o} (its file system keeps no Unix permissions?):"
+                " other users may read it"
+            )
+        else:
+            notes.append(f"{what} was {mode:04o}: made {wanted:04o}")
+
+    try:
+        fix(directory, f"data dir {directory}", stat.S_IMODE(directory.stat().st_mode))
+        with os.scandir(directory) as entries:
+            files = [(Path(e.path), e.name, e.stat(follow_symlinks=False)) for e in entries]
+    except OSError as exc:
+        return [f"cannot check the permissions in data dir {directory}: {exc.strerror or exc}"]
+    for path, name, info in sorted(files, key=lambda item: item[1]):
+        if stat.S_ISREG(info.st_mode):
+            fix(path, name, stat.S_IMODE(info.st_mode))
+    return notes

@@ -4,17 +4,22 @@ A sealer wraps every datagram the node sends and unwraps every datagram it recei
 the core sees it. The team-key implementation lives in `wmds.security` (ChaCha20-Poly1305);
 this module only states the interface, so the node layer does not depend on it.
 
-A team-key sealer seals as one sender (the node id) with nonce counters kept in the data
-directory, and the node id is only known once the node has opened its data file. So a
-`NodeConfig` takes either a ready sealer or a `SealerFactory`, called at start with the node
-id and the data directory; it returns the sealer, or ``(sealer, resource)`` where the resource
-(e.g. the nonce counter file) is closed when the node stops, as `wmds.security.make_sealer`
-does.
+A team-key sealer seals as one sender (the node id) with nonce counters whose mark is kept
+in the node's store, and the node id is only known once the node has opened its data file.
+So a `NodeConfig` takes either a ready sealer or a `SealerFactory`, called at start with the
+node id and the data directory; it returns the sealer, or ``(sealer, resource)`` where the
+resource (e.g. the nonce counters) is closed when the node stops, as
+`wmds.security.make_sealer` does. A resource that is a `CounterUser` is attached to the
+node's store (a `CounterStore`) before anything is sealed; when it answers that the store
+holds no nonce mark for the node id, the node takes a new node id (docs/security.md §3).
+
+The node passes `open` the datagram's source address and the time, so a sealer can bound
+what forgeries from one source cost (`wmds.security.FailureBudget`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from pathlib import Path
 from typing import Protocol, TypeAlias, runtime_checkable
 
@@ -36,10 +41,31 @@ class DatagramSealer(Protocol):
 
     def seal(self, plaintext: bytes) -> bytes: ...
 
-    def open(self, datagram: bytes) -> bytes: ...
+    def open(self, datagram: bytes, source: Hashable = None, now: float | None = None) -> bytes:
+        """The plaintext of `datagram`, received from `source` at `now` (monotonic s)."""
+        ...
 
 
 class Closeable(Protocol):
+    def close(self) -> None: ...
+
+
+class CounterStore(Protocol):
+    """What the node's store (`wmds.storage.SqliteStorage`) offers a sealer's counters."""
+
+    def seal_mark(self) -> int | None: ...
+
+    def reserve_seal_mark(self, mark: int) -> None: ...
+
+
+@runtime_checkable
+class CounterUser(Protocol):
+    """A sealer resource that draws its nonce counters from the node's store."""
+
+    def attach(self, store: CounterStore) -> bool:
+        """Use `store`'s nonce mark; False when it holds none for the node id."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -85,7 +111,7 @@ class PlainSealer:
     def seal(self, plaintext: bytes) -> bytes:
         return plaintext
 
-    def open(self, datagram: bytes) -> bytes:
+    def open(self, datagram: bytes, source: Hashable = None, now: float | None = None) -> bytes:
         return datagram
 
     def __repr__(self) -> str:

@@ -1,9 +1,12 @@
-"""`create_app(node)`: the FastAPI application of the REST API over one live node.
+"""`create_app(node, token=...)`: the FastAPI application of the REST API over one live node.
 
-It owns the routes under ``/api/v1``, the mapping of the core's errors to 4xx answers with a
-JSON body ``{"error": "..."}``, the request body size limit, and the server-sent-events watch
-stream. It reads and writes only the node's local store, through the node's local API
-(`wmds.aio.Node`); route handlers run in the node's event loop, where `wmds.api.server`
+It owns the routes under ``/api/v1``, the bearer-token check of every request but
+``/openapi.json`` (`wmds.api.auth`), the mapping of the core's errors to 4xx answers with a
+JSON body ``{"error": "..."}``, the request body size limit and the parsing of JSON bodies
+(too deep, or numbers too large: a one-line 422, never a 500), and the server-sent-events
+watch streams (`wmds.api.watches`: capped, serialised once, large values as notices, slow
+readers closed). It reads and writes only the node's local store, through the node's local
+API (`wmds.aio.Node`); route handlers run in the node's event loop, where `wmds.api.server`
 serves the app.
 
 This module deliberately does not use ``from __future__ import annotations``: FastAPI reads
@@ -12,23 +15,25 @@ the route signatures' annotations at runtime.
 
 import asyncio
 import json
-from collections.abc import AsyncIterator, Mapping
+from collections.abc import Callable, Coroutine, Mapping
 from typing import Annotated, Any
 
 from fastapi import Body, FastAPI, Header, Path, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, StreamingResponse
+from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from wmds.aio import Node, PeerStatus, TopicHandle, Watch
+from wmds.aio import Node, PeerStatus, TopicHandle
+from wmds.api.auth import SCHEME, check_authorization
 from wmds.api.context_token import (
     HEADER,
     TOKEN_MAX,
     ContextTokenError,
-    context_token,
     parse_context_token,
 )
+from wmds.api.convert import dot_text, item_json, token_of
 from wmds.api.models import (
     TOPIC_PATTERN,
     ErrorBody,
@@ -40,7 +45,18 @@ from wmds.api.models import (
     WatchEvent,
 )
 from wmds.api.paths import API_PREFIX, KEEPALIVE_S
-from wmds.api.values import from_json, to_json
+from wmds.api.values import from_json
+from wmds.api.watches import (
+    CLOSE_GRACE_S,
+    STREAM_BYTES_MAX,
+    STREAM_PENDING_MAX,
+    VALUE_INLINE_MAX,
+    WATCH_STREAMS_MAX,
+    EventQueue,
+    TooManyStreams,
+    WatchHub,
+    stream_events,
+)
 from wmds.core.errors import (
     ContextError,
     LimitError,
@@ -48,30 +64,36 @@ from wmds.core.errors import (
     ValidationError,
     WmdsError,
 )
-from wmds.core.events import KeyChanged
 from wmds.core.ids import (
     KEY_DEPTH_MAX,
     KEY_MAX,
     TOPIC_MAX,
+    VALUE_DEPTH_MAX,
     check_key,
     check_prefix,
     check_topic,
 )
 from wmds.core.record import Entry, Record
-from wmds.core.vclock import VersionVector
 from wmds.security.seal import INSECURE_WARNING
 
 BODY_LIMIT = 12 * 1024 * 1024  # bytes: a 4 MiB value of bytes in base64, with room to spare
+OFFLOAD_BYTES = 256 * 1024  # bodies larger than this are parsed and decoded in a thread
 
-DESCRIPTION = """\
+DESCRIPTION = f"""\
 The local store of one WMDS node. Every read and write works on this node's own replica;
 replication to the team happens in the background.
 
+* **Authentication**: every request but `/openapi.json` carries the node's token,
+  `Authorization: Bearer TOKEN`; the token is the field `token` of `node.json` in the
+  node's data directory (mode 0600: readable by the user who runs the node). Without it, or
+  with another, the answer is a `401`. A node serving on a loopback address also refuses
+  (`421`) a request whose `Host` header is not `localhost`, `127.x.y.z` or `[::1]` (with or
+  without a port), so a web page cannot reach it through DNS rebinding.
 * **Keys** are tree paths such as `/nodes/o1/location`. In item URLs the key is written
   *without its leading slash*: `/api/v1/topics/team/items/nodes/o1/location` names key
   `/nodes/o1/location` of topic `team`. Key segments hold letters, digits and `._:@+=~-`;
   percent-encode segments that are exactly `.` or `..` (`%2E`), or HTTP clients drop them.
-* **Values** are JSON objects. Bytes inside a value travel as `{"$bytes": "<base64>"}`
+* **Values** are JSON objects. Bytes inside a value travel as `{{"$bytes": "<base64>"}}`
   (standard alphabet, padded) in both directions, so `$bytes` is a reserved field name.
 * **Concurrent writes** are kept as siblings: every read returns the winner (`value`, `dot`)
   and all versions held (`siblings`).
@@ -85,55 +107,21 @@ replication to the team happens in the background.
   for a key carries the context too (of its tombstones, or empty), so that a write after it
   keeps a concurrent one. A write without the header is *blind*: it supersedes every version
   this node holds (right for values that depend on nothing read, such as a position).
-* **Errors** are 4xx answers with a body `{"error": "what is wrong"}`; a malformed or
-  foreign `WM-Context` is a `400`.
+* **Watches** are server-sent event streams, at most {WATCH_STREAMS_MAX} open per node (then
+  `429`). An event whose values encode to more than {VALUE_INLINE_MAX} bytes comes without
+  them (`value_omitted: true`, values null): GET the item. A client that reads too slowly
+  (more than {STREAM_PENDING_MAX} keys or {STREAM_BYTES_MAX // 1048576} MiB waiting for it)
+  gets a last `event: closed` whose data `{{"closed": "why"}}` says so, and the stream ends:
+  reconnect, and read the keys again for what was missed. The answer of a write leaves such
+  large values out in the same way (`value_omitted`): its client has them.
+* **Errors** are 4xx answers with a body `{{"error": "what is wrong"}}`; a malformed or
+  foreign `WM-Context` is a `400`. A JSON body nested deeper than the values allow, or with
+  a number that no 64-bit integer or float holds (`1e400`, a 5000-digit integer), is a
+  `422` saying so.
 """
 
 
 # -- conversion of the node's state ----------------------------------------------------------
-
-
-def dot_text(record: Record) -> str:
-    return f"{record.dot[0]}:{record.dot[1]}"
-
-
-def sibling_json(record: Record) -> dict[str, Any]:
-    value = None if record.value is None else to_json(record.value)
-    return {"value": value, "dot": dot_text(record), "tombstone": record.value is None}
-
-
-def token_of(topic: str, key: str, entry: Entry | None) -> str:
-    """The `WM-Context` token of a read of `key` that returned `entry` (None: nothing)."""
-    return context_token(topic, key, entry.context if entry is not None else VersionVector())
-
-
-def item_json(entry: Entry) -> dict[str, Any]:
-    winner = entry.versions[0]
-    return {
-        "topic": entry.topic,
-        "key": entry.key,
-        "value": None if winner.value is None else to_json(winner.value),
-        "dot": dot_text(winner),
-        "tombstone": winner.value is None,
-        "siblings": [sibling_json(version) for version in entry.versions],
-        "context": token_of(entry.topic, entry.key, entry),
-    }
-
-
-def change_json(change: KeyChanged) -> dict[str, Any]:
-    entry = change.entry
-    versions = entry.versions if entry is not None else ()
-    winner = versions[0] if versions else None
-    return {
-        "topic": change.topic,
-        "key": change.key,
-        "value": None if winner is None or winner.value is None else to_json(winner.value),
-        "dot": None if winner is None else dot_text(winner),
-        "deleted": all(version.value is None for version in versions),
-        "siblings": [sibling_json(version) for version in versions],
-        "local": bool(change.local),
-        "context": token_of(change.topic, change.key, entry),
-    }
 
 
 def plain(item: Any) -> Any:
@@ -286,6 +274,117 @@ class BodyLimit:
         await self.app(scope, limited, send)
 
 
+OPEN_PATHS = frozenset({"/openapi.json"})  # the only paths served without the token
+
+
+class TokenGuard:
+    """Refuse (401, one line) every request but `OPEN_PATHS` that does not carry `token` as
+    ``Authorization: Bearer TOKEN`` (compared in constant time)."""
+
+    def __init__(self, app: ASGIApp, token: str) -> None:
+        if not token:
+            raise ValueError("the REST app needs a token (wmds.api.auth.new_token())")
+        self.app = app
+        self.token = token.encode("ascii")
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope.get("path") in OPEN_PATHS:
+            await self.app(scope, receive, send)
+            return
+        header = None
+        for name, value in scope.get("headers", ()):
+            if name == b"authorization":
+                header = value
+                break
+        problem = check_authorization(header, self.token)
+        if problem is None:
+            await self.app(scope, receive, send)
+            return
+        refusal = error(401, problem, {"WWW-Authenticate": SCHEME})
+        await refusal(scope, receive, send)
+
+
+# -- JSON bodies -------------------------------------------------------------------------------
+
+
+def _finite_float(text: str) -> float:
+    number = float(text)
+    if number in (float("inf"), float("-inf")):
+        raise JsonBodyError(
+            f"request body holds the number {_excerpt(text)}, beyond the range of a 64-bit"
+            " float (about 1.8e308)"
+        )
+    return number
+
+
+def _no_constant(text: str) -> float:
+    raise JsonBodyError(
+        f"request body holds {text}, which is not a finite number (JSON has no NaN/Infinity)"
+    )
+
+
+def _excerpt(text: str) -> str:
+    return text if len(text) <= 24 else f"{text[:12]}...{text[-6:]} ({len(text)} characters)"
+
+
+class JsonBodyError(ValueError):
+    """A request body that is not JSON the node can hold (one line)."""
+
+
+def parse_json_body(raw: bytes) -> Any:
+    """A request body as JSON, or `JsonBodyError` saying what is wrong in one line: not
+    UTF-8, nested too deep for the parser, an integer too long to convert, a number beyond
+    a float's range, NaN or Infinity. (Syntax errors are `json.JSONDecodeError`.)"""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise JsonBodyError("request body is not valid JSON (it must be UTF-8 text)") from None
+    try:
+        return json.loads(text, parse_float=_finite_float, parse_constant=_no_constant)
+    except RecursionError:
+        raise JsonBodyError(
+            f"request body is nested too deep (values hold at most {VALUE_DEPTH_MAX} levels"
+            " of objects and lists)"
+        ) from None
+    except json.JSONDecodeError:
+        raise
+    except JsonBodyError:
+        raise
+    except ValueError as exc:  # Python refuses integers of more than 4300 digits
+        if "digits" in str(exc):
+            raise JsonBodyError(
+                "request body holds an integer too long to read (more than 4300 digits);"
+                " values hold integers of at most 64 bits"
+            ) from None
+        raise JsonBodyError(f"request body is not valid JSON ({exc})") from None
+
+
+class _JsonRequest(Request):
+    async def json(self) -> Any:
+        if not hasattr(self, "_json"):
+            body = await self.body()
+            try:
+                if len(body) > OFFLOAD_BYTES:  # parsed in a thread: the loop goes on meanwhile
+                    self._json = await asyncio.to_thread(parse_json_body, body)
+                else:
+                    self._json = parse_json_body(body)
+            except JsonBodyError as exc:
+                raise HTTPException(422, str(exc)) from None
+        return self._json
+
+
+class JsonRoute(APIRoute):
+    """Routes whose JSON bodies `parse_json_body` reads (clear 422s, never a 500)."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def route(request: Request) -> Response:
+            return await handler(_JsonRequest(request.scope, request.receive))
+
+        return route
+
+
 # -- the application -------------------------------------------------------------------------
 
 # The key and prefix grammars of `wmds.core.ids`, for the schema (the core checks them, with
@@ -378,32 +477,55 @@ def _item_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
 
 
 def create_app(
-    node: Node, *, keepalive: float = KEEPALIVE_S, body_limit: int = BODY_LIMIT
+    node: Node,
+    *,
+    token: str,
+    keepalive: float = KEEPALIVE_S,
+    body_limit: int = BODY_LIMIT,
+    watch_streams_max: int = WATCH_STREAMS_MAX,
+    watch_pending_max: int = STREAM_PENDING_MAX,
+    watch_bytes_max: int = STREAM_BYTES_MAX,
+    value_inline_max: int = VALUE_INLINE_MAX,
+    close_grace: float = CLOSE_GRACE_S,
 ) -> FastAPI:
-    """The REST application over `node`; `keepalive` is the watch stream's idle period (s).
+    """The REST application over `node`, for clients that hold `token` (see `wmds.api.auth`).
 
-    `app.state.close_streams()` ends every open watch stream (call it before stopping the
-    server, or uvicorn waits for them).
+    `keepalive` is the watch stream's idle period (s); the ``watch_*``, `value_inline_max`
+    and `close_grace` bounds are those of `wmds.api.watches.WatchHub` (tests make them
+    small). `app.state.close_streams()` ends every open watch stream with a final event
+    (call it before stopping the server, or uvicorn waits for them); `app.state.watches`
+    is the `WatchHub`.
     """
     app = FastAPI(
         title="WMDS node",
         version="1",
         description=DESCRIPTION,
-        responses={405: {"model": ErrorBody, "description": "Method not allowed."}},
+        responses={
+            401: {"model": ErrorBody, "description": "No token, or not this node's token."},
+            405: {"model": ErrorBody, "description": "Method not allowed."},
+        },
     )
+    app.router.route_class = JsonRoute
     install_error_handlers(app)
     app.add_middleware(BodyLimit, limit=body_limit)
-    streams: set[Watch] = set()
-    closing = asyncio.Event()
+    app.add_middleware(TokenGuard, token=token)  # outermost: nothing is read before it
+    hub = WatchHub(
+        node,
+        streams_max=watch_streams_max,
+        pending_max=watch_pending_max,
+        bytes_max=watch_bytes_max,
+        inline_max=value_inline_max,
+        close_grace=close_grace,
+    )
 
     async def close_streams() -> None:
-        closing.set()
-        for watch in list(streams):
-            watch.close()
+        hub.close_all("the node is stopping")
 
     app.state.node = node
+    app.state.watches = hub
     app.state.close_streams = close_streams
-    app.state.streams = streams  # the watches of the open streams
+    app.state.streams = hub.streams  # the open streams
+    app.state.server_stats = None  # set by wmds.api.server.RestServer
 
     def handle(topic: str) -> TopicHandle:
         return node.topic(check_topic(topic))
@@ -431,7 +553,7 @@ def create_app(
             if record is None:
                 raise HTTPException(404, f"key {full} is not held in topic {topic_handle.name!r}")
             entry = Entry(record.topic, record.key, (record,))
-        body = item_json(entry)
+        body = item_json(entry, omit_over=value_inline_max)
         body["written"] = None if record is None else dot_text(record)
         response.headers[HEADER] = body["context"]
         return body
@@ -439,9 +561,15 @@ def create_app(
     def topics_json() -> dict[str, Any]:
         return {"topics": sorted(node.topics), "subscribe_all": node.subscribes_all}
 
+    def rest_json() -> dict[str, Any]:
+        stats = app.state.server_stats
+        served = stats.as_json() if stats is not None else {}
+        return {"address": "", "loopback": True, **hub.status(), **served}
+
     @app.get(f"{API_PREFIX}/node", response_model=NodeInfo, tags=["node"])
     async def get_node() -> dict[str, Any]:
-        """This node: identity, security, topics, peers with their sync state, counters."""
+        """This node: identity, security, topics, peers with their sync state, counters, and
+        its REST server (address, watch streams, connections, event-loop stalls)."""
         peers = [peer_json(peer) for peer in node.peers()]
         return {
             "id": node.node_id,
@@ -454,6 +582,7 @@ def create_app(
             "subscribe_all": node.subscribes_all,
             "peers": peers,
             "counters": plain(node.counters()),
+            "rest": rest_json(),
         }
 
     @app.get(f"{API_PREFIX}/topics", response_model=TopicsBody, tags=["topics"])
@@ -503,6 +632,7 @@ def create_app(
             ),
         ],
         response: Response,
+        request: Request,
         wm_context: ContextHeader = None,
     ) -> dict[str, Any]:
         """Write a value. With `WM-Context` it supersedes exactly the versions that read saw;
@@ -511,7 +641,11 @@ def create_app(
         full = check_key("/" + key)
         context = parse_context_token(topic, full, wm_context) if wm_context is not None else None
         topic_handle = handle(topic)
-        record = topic_handle.put(full, from_json(value), context)
+        if int(request.headers.get("content-length") or 0) > OFFLOAD_BYTES:
+            decoded = await asyncio.to_thread(from_json, value)  # base64: keep the loop free
+        else:
+            decoded = from_json(value)
+        record = topic_handle.put(full, decoded, context)
         return written(topic_handle, record, full, response)
 
     @app.delete(
@@ -536,13 +670,20 @@ def create_app(
 
     @app.get(
         f"{API_PREFIX}/topics/{{topic}}/watch",
-        response_class=StreamingResponse,
+        response_class=EventStreamResponse,
+        status_code=200,
         responses={
             200: {
                 "description": "A server-sent event stream: one `data: <json>` event per"
                 " change of a key under the prefix (the JSON is a WatchEvent), and a comment"
-                f" line every {keepalive:g} s while idle. It ends when the client leaves or"
-                " the node stops. Changes to one key not yet sent are coalesced.",
+                f" line every {keepalive:g} s while idle. Changes to one key not yet sent are"
+                " coalesced. An event whose values encode to more than"
+                f" {value_inline_max} bytes has `value_omitted` true and null values: GET the"
+                " item. The stream ends when the client leaves, or with a last event"
+                ' `event: closed` whose data is `{"closed": "why"}` when the node closes'
+                " it: the client read too slowly (more than"
+                f" {watch_pending_max} keys waiting for it), changes were lost, or the node"
+                " is stopping. Reconnect, and read the keys again for what was missed.",
                 "content": {
                     "text/event-stream": {
                         "schema": {"type": "string"},
@@ -551,19 +692,24 @@ def create_app(
                 },
             },
             **_errors(404, 422),
+            429: {
+                "model": ErrorBody,
+                "description": f"This node serves {watch_streams_max} watch streams already.",
+            },
         },
         tags=["items"],
     )
-    async def watch(topic: TopicParam, prefix: PrefixParam = "/") -> StreamingResponse:
+    async def watch(topic: TopicParam, prefix: PrefixParam = "/") -> Response:
         """Stream the changes of a topic's keys under a prefix, from now on."""
         checked = check_prefix(prefix)
-        changes = handle(topic).watch(checked)
-        streams.add(changes)
-        return StreamingResponse(
-            _events(changes, keepalive, closing, streams),
-            media_type="text/event-stream",
-            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
-        )
+        check_topic(topic)
+        if not node.subscribes_all and topic not in set(node.topics):
+            handle(topic).keys("/")  # raises NotSubscribedError, naming the topics held
+        try:
+            stream = hub.open(topic, checked)
+        except TooManyStreams as exc:
+            raise HTTPException(503 if hub.stopping else 429, str(exc)) from None
+        return EventStreamResponse(hub, stream, keepalive)
 
     @app.post(
         f"{API_PREFIX}/subscriptions",
@@ -601,6 +747,21 @@ def create_app(
             for name, definition in event.pop("$defs", {}).items():
                 components.setdefault(name, definition)
             components.setdefault("WatchEvent", event)
+            schema["components"]["securitySchemes"] = {
+                "nodeToken": {
+                    "type": "http",
+                    "scheme": "bearer",
+                    "description": "The node's token: the field `token` of node.json in"
+                    " its data directory.",
+                }
+            }
+            schema["security"] = [{"nodeToken": []}]
+            for path in schema.get("paths", {}).values():  # errors are JSON, on any route
+                for operation in path.values():
+                    for code, answer in operation.get("responses", {}).items():
+                        content = answer.get("content", {})
+                        if code != "200" and "text/event-stream" in content:
+                            content["application/json"] = content.pop("text/event-stream")
             app.openapi_schema = schema
         return app.openapi_schema
 
@@ -608,39 +769,26 @@ def create_app(
     return app
 
 
-async def _events(
-    changes: Watch, keepalive: float, closing: asyncio.Event, streams: set[Watch]
-) -> AsyncIterator[str]:
-    """The SSE text of a watch: a first comment, then events and keep-alive comments.
+class EventStreamResponse(Response):
+    """The answer of a watch: `wmds.api.watches.stream_events` over one stream."""
 
-    The next change is awaited in a task that survives keep-alive timeouts (cancelling it
-    could end an async-generator watch), and the stream ends when `closing` is set.
-    """
-    pending: asyncio.Future[Any] | None = None
-    stop = asyncio.ensure_future(closing.wait())
-    try:
-        yield ": watching\n\n"
-        while True:
-            if pending is None:
-                pending = asyncio.ensure_future(anext(changes))
-            done, _ = await asyncio.wait(
-                {pending, stop}, timeout=keepalive, return_when=asyncio.FIRST_COMPLETED
-            )
-            if pending in done:
-                finished, pending = pending, None
-                try:
-                    change = finished.result()
-                except StopAsyncIteration:
-                    return
-                data = json.dumps(change_json(change), separators=(",", ":"), allow_nan=False)
-                yield f"data: {data}\n\n"
-            elif stop in done:
-                return
-            else:
-                yield ": keep-alive\n\n"
-    finally:
-        stop.cancel()
-        if pending is not None:
-            pending.cancel()
-        streams.discard(changes)
-        changes.close()
+    media_type = "text/event-stream"
+
+    def __init__(self, hub: WatchHub, stream: EventQueue, keepalive: float) -> None:
+        self.hub = hub
+        self.stream = stream
+        self.keepalive = keepalive
+        self.status_code = 200
+        self.background = None
+        self.init_headers({"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        await stream_events(
+            self.hub,
+            self.stream,
+            scope,
+            receive,  # type: ignore[arg-type]
+            send,  # type: ignore[arg-type]
+            headers=self.raw_headers,
+            keepalive=self.keepalive,
+        )

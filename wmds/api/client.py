@@ -5,11 +5,16 @@ hands a `RestStore` to the world model services (`wmds.services.world.WorldModel
 services built on it); they run unchanged, since they are written against
 `wmds.services.store` only::
 
-    store = RestStore("http://127.0.0.1:47080")
+    store = RestStore("~/wm/op1")  # the node's data directory: its URL and token
     world = WorldModel(store)
     world.add_poi(3.0, 4.5, "door")
     async with store.topic("pois").watch("/pois") as changes:
         async for change in changes: ...
+
+The node is named by its data directory or ``node.json`` (which hold its URL and token), or
+by its URL (then the token comes from ``$WMDS_TOKEN`` or ``token=``); ``$WMDS_TOKEN``, when
+set, beats the file's token, and ``token=`` beats both (`wmds.api.auth`). A node that
+refuses the token is a `RestAuthError` saying which node was reached and how to give it.
 
 What differs from an embedded node (`wmds.aio.Node`):
 
@@ -37,7 +42,11 @@ What differs from an embedded node (`wmds.aio.Node`):
   with exponential backoff (logged on the ``wmds.api.client`` logger); after a reconnection
   the keys under the prefix are read again and reported as changes, and keys this watch saw
   live that are gone are reported with ``entry=None``, so a consumer catches up on what it
-  missed. Iteration never raises: it ends (``StopAsyncIteration``) only when closed.
+  missed. A stream the node closes (the reader fell behind, changes were lost, the node
+  stops: its last ``event: closed``) is reconnected the same way. An event the node sent
+  without its values (``value_omitted``: they encode to more than 64 KiB) is completed by
+  a GET of the item, so the consumer sees the values as from any other event. Iteration
+  never raises: it ends (``StopAsyncIteration``) only when closed.
 
 Every failure of a call is a `RestStoreError` whose message is one line (node unreachable at
 URL, timed out, or the API's own ``{"error": ...}`` text). Bytes inside values travel as
@@ -50,6 +59,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import threading
 from collections.abc import AsyncIterator, Callable, Iterator
 from typing import Any, TypeVar
@@ -58,6 +68,13 @@ from urllib.parse import quote
 import httpx
 
 from wmds.aio.watch import WATCH_MAXSIZE
+from wmds.api.auth import (
+    NodeFileError,
+    NodeTarget,
+    auth_headers,
+    refusal_message,
+    resolve_node,
+)
 from wmds.api.context_token import HEADER, ContextTokenError, context_token, parse_context_token
 from wmds.api.paths import API_PREFIX, KEEPALIVE_S, item_path
 from wmds.api.values import from_json, to_json
@@ -98,6 +115,14 @@ class RestValidationError(RestStoreError, ValidationError):
 
 class RestNotSubscribedError(RestStoreError, NotSubscribedError):
     """The node does not hold the topic (404 on a read, 409 on a write)."""
+
+
+class RestAuthError(RestStoreError):
+    """The node refused the token, or that none was given (401); the message says which node
+    was reached and how to give its token."""
+
+
+TOKEN_HOW = "give its data directory or node.json instead of its URL"
 
 
 # -- wire format -----------------------------------------------------------------------------
@@ -159,6 +184,15 @@ def written_record(item: dict[str, Any], *, tombstone: bool = False) -> Record |
     return entry.winner
 
 
+def record_is_tombstone(item: dict[str, Any]) -> bool:
+    """Whether the version an answer says was written (its ``written`` dot) is a tombstone."""
+    written = item.get("written")
+    for sibling in item.get("siblings") or []:
+        if sibling.get("dot") == written:
+            return bool(sibling.get("tombstone"))
+    return False
+
+
 def change_from_json(event: dict[str, Any]) -> KeyChanged:
     """A watch stream event as the `KeyChanged` a node's own watch would yield."""
     return KeyChanged(
@@ -206,8 +240,12 @@ def _error_text(response: httpx.Response, url: str) -> str:
     return f"node at {url} answered {response.status_code} {response.reason_phrase}".rstrip()
 
 
-def _refusal(response: httpx.Response, url: str) -> RestStoreError:
+def _refusal(
+    response: httpx.Response, url: str, target: NodeTarget | None = None, how: str = TOKEN_HOW
+) -> RestStoreError:
     status = response.status_code
+    if status == 401:
+        return RestAuthError(refusal_message(target or NodeTarget(url), how), url=url, status=401)
     message = _error_text(response, url)
     if status in (400, 413, 422):
         return RestValidationError(message, url=url, status=status)
@@ -236,31 +274,55 @@ def _check(check: Any, text: str, url: str) -> str:
 # -- the store -------------------------------------------------------------------------------
 
 
+def store_target(node: str | os.PathLike[str], token: str | None = None) -> NodeTarget:
+    """The node `node` names (a URL, a data directory or a node.json) and the token to send:
+    `token` if given, else ``$WMDS_TOKEN``, else the node.json's (`RestStoreError` if none
+    of these forms)."""
+    text = os.fspath(node).strip()
+    if not text.startswith(("http://", "https://")) and not os.path.exists(
+        os.path.expanduser(text)
+    ):
+        raise RestStoreError(
+            f"not a node URL (http://HOST:PORT), data directory or node.json: {text!r}", url=text
+        )
+    try:
+        target = resolve_node(text, option="node")
+    except NodeFileError as exc:
+        raise RestStoreError(str(exc), url=text) from None
+    if token is not None:
+        return NodeTarget(target.url, token, "the token given", target.node_file, target.expected)
+    return target
+
+
 class RestStore:
-    """A node's local store through its REST API at `url` (``http://HOST:PORT``).
+    """A node's local store through its REST API: `node` is its data directory or node.json
+    (its URL and token), or its URL (``http://HOST:PORT``, with `token` or ``$WMDS_TOKEN``).
 
     Nothing is sent until first use: `node_id`, `name` and `role` come from
     ``GET /api/v1/node`` once, then are cached (`status()` reads the node afresh). Use
-    ``with RestStore(url) as store:`` or call `close()`, which also closes open watches.
+    ``with RestStore(node) as store:`` or call `close()`, which also closes open watches.
+    `token_how` ends the message of a refused token (how the user gives the right one).
     """
 
     def __init__(
         self,
-        url: str,
+        node: str | os.PathLike[str],
         *,
+        token: str | None = None,
         timeout: float = DEFAULT_TIMEOUT,
         backoff: tuple[float, float] = (BACKOFF_MIN_S, BACKOFF_MAX_S),
         read_timeout: float = WATCH_READ_TIMEOUT_S,
+        token_how: str = TOKEN_HOW,
     ) -> None:
-        url = url.strip().rstrip("/")
-        if not url.startswith(("http://", "https://")):
-            raise RestStoreError(f"not a node URL (http://HOST:PORT): {url!r}", url=url)
-        self.url = url
+        self.target = store_target(node, token)
+        url = self.url = self.target.url
+        self.token_how = token_how
         self.timeout = timeout
         self.backoff = backoff
         self.read_timeout = read_timeout
+        self.headers = auth_headers(self.target.token)
         try:
-            self._http = httpx.Client(base_url=url, timeout=timeout)
+            self._http = httpx.Client(base_url=url, timeout=timeout, headers=self.headers)
         except (httpx.InvalidURL, ValueError) as exc:
             raise RestStoreError(f"not a node URL: {url!r} ({exc})", url=url) from None
         self._info: dict[str, Any] | None = None
@@ -314,13 +376,17 @@ class RestStore:
         with self._transport():
             response = self._http.request(method, path, json=body, params=params, headers=headers)
         if response.status_code >= 400:
-            raise _refusal(response, self.url)
+            raise self.refusal(response)
         try:
             return response.json()
         except ValueError:
             raise RestStoreError(
                 f"node at {self.url} answered something that is not JSON", url=self.url
             ) from None
+
+    def refusal(self, response: httpx.Response) -> RestStoreError:
+        """The error of a 4xx answer of this node (a 401 says how to give the token)."""
+        return _refusal(response, self.url, self.target, self.token_how)
 
     # -- identity and state -------------------------------------------------------------
 
@@ -423,6 +489,9 @@ class RestTopic:
                 f"node at {self.store.url} answered a write of {key} with no version",
                 url=self.store.url,
             )
+        if item.get("value_omitted") and record.value is None and not record_is_tombstone(item):
+            # A large value is not echoed back: the version written holds the value sent.
+            record = Record(record.topic, record.key, value, record.dot, record.context)
         return record
 
     def delete(self, key: str, context: VersionVector | None = None) -> Record | None:
@@ -620,7 +689,9 @@ class RestWatch:
         timeout = httpx.Timeout(store.timeout, read=store.read_timeout)
         assert self._connected is not None
         try:
-            async with httpx.AsyncClient(base_url=store.url, timeout=timeout) as http:
+            async with httpx.AsyncClient(
+                base_url=store.url, timeout=timeout, headers=store.headers
+            ) as http:
                 while not self._closed:
                     try:
                         async with http.stream(
@@ -628,7 +699,7 @@ class RestWatch:
                         ) as response:
                             if response.status_code >= 400:
                                 await response.aread()
-                                raise _refusal(response, store.url)
+                                raise store.refusal(response)
                             if failures:
                                 self.reconnects += 1
                                 log.warning(
@@ -639,9 +710,16 @@ class RestWatch:
                             if failures and self.replay:
                                 await self._catch_up(http)
                             failures, delay = 0, low
+                            problem = "the node ended the stream"
                             async for event in _sse_events(response.aiter_lines()):
-                                self._push(change_from_json(event))
-                        problem = "the node ended the stream"
+                                if "closed" in event and "topic" not in event:
+                                    problem = f"the node closed the stream: {event['closed']}"
+                                    break
+                                change = change_from_json(event)
+                                if event.get("value_omitted"):
+                                    change = await self._complete(http, change)
+                                if change is not None:
+                                    self._push(change)
                     except asyncio.CancelledError:
                         raise
                     except RestStoreError as exc:
@@ -670,14 +748,23 @@ class RestWatch:
             self.close()
             self._stop()
 
+    async def _complete(self, http: httpx.AsyncClient, change: KeyChanged) -> KeyChanged | None:
+        """A change the node sent without its values, with them: the item as a GET reads it
+        now (None when it is gone meanwhile: the stream brings its deletion)."""
+        got = await http.get(item_path(self.topic, change.key))
+        if got.status_code == 404:
+            return None
+        if got.status_code >= 400:
+            raise self.store.refusal(got)
+        return KeyChanged(self.topic, change.key, entry_from_json(got.json()), change.local)
+
     async def _catch_up(self, http: httpx.AsyncClient) -> None:
         """After a reconnection: report every key under the prefix as it is now, and the
         keys seen live before that are gone (``entry=None``)."""
-        url = self.store.url
         keys_path = f"{API_PREFIX}/topics/{quote(self.topic, safe='')}/keys"
         response = await http.get(keys_path, params={"prefix": self.prefix})
         if response.status_code >= 400:
-            raise _refusal(response, url)
+            raise self.store.refusal(response)
         keys = list(response.json()["keys"])
         for key in keys:
             if key in self._pending:
@@ -686,7 +773,7 @@ class RestWatch:
             if got.status_code == 404:
                 continue
             if got.status_code >= 400:
-                raise _refusal(got, url)
+                raise self.store.refusal(got)
             self._push(KeyChanged(self.topic, key, entry_from_json(got.json()), False))
         for key in sorted(self._live - set(keys)):
             if key not in self._pending:

@@ -9,6 +9,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
+from wmds.api.paths import VALUE_INLINE_MAX
 from wmds.core.ids import TOPIC_MAX
 
 TOPIC_PATTERN = r"^[a-z][a-z0-9._-]*$"  # wmds.core.ids.check_topic
@@ -43,6 +44,53 @@ class PeerModel(BaseModel):
     sync: dict[str, SyncState] = Field(description="Sync state per topic both subscribe.")
 
 
+class RestInfo(BaseModel):
+    """The node's REST server: where it serves, its watch streams and connections."""
+
+    address: str = Field(description="HOST:PORT it serves on ('' when not served by wmds).")
+    loopback: bool = Field(
+        description="True when it serves on a loopback address only; false means anyone who"
+        " can reach the address and holds the token can read and write this node."
+    )
+    watch_streams: int = Field(ge=0, description="Watch streams open now.")
+    watch_streams_max: int = Field(ge=0, description="The most it serves at once.")
+    watch_events_serialised: int = Field(
+        ge=0, description="Changes serialised for watch streams (once each, however many)."
+    )
+    watch_events_omitted: int = Field(
+        ge=0, description="Of those, events sent without their values (too large)."
+    )
+    watch_streams_closed: dict[str, int] = Field(
+        description="Streams the node closed, by reason (slow, lost, stopping)."
+    )
+    connections: int = Field(default=0, ge=0, description="TCP connections open now.")
+    connections_max: int = Field(default=0, ge=0, description="The most it keeps open.")
+    connections_shed: int = Field(
+        default=0, ge=0, description="Idle or unfinished connections closed to admit others."
+    )
+    header_timeouts: int = Field(
+        default=0, ge=0, description="Connections closed for not sending a request in time."
+    )
+    accept_errors: int = Field(
+        default=0, ge=0, description="Connections it could not accept (e.g. too many files)."
+    )
+    hosts_refused: int = Field(
+        default=0, ge=0, description="Requests refused for a Host that is not loopback."
+    )
+    uptime_s: float = Field(default=0.0, ge=0, description="Seconds since it started serving.")
+    loop_lag_max_ms: float = Field(
+        default=0.0,
+        ge=0,
+        description="The longest event-loop stall since it started: how late a 10 ms timer"
+        " fired (ms).",
+    )
+    loop_lag_per_s_ms: list[float] = Field(
+        default_factory=list,
+        description="The longest stall of the event loop in each of the latest seconds (ms;"
+        " the last entry is the current second, whole seconds of uptime).",
+    )
+
+
 class NodeInfo(BaseModel):
     id: str
     name: str
@@ -54,6 +102,7 @@ class NodeInfo(BaseModel):
     subscribe_all: bool = Field(description="True when every topic seen is stored.")
     peers: list[PeerModel]
     counters: dict[str, Any] = Field(description="Datagram counters (sent, received, dropped).")
+    rest: RestInfo
 
 
 class TopicsBody(BaseModel):
@@ -83,6 +132,12 @@ class ItemBody(BaseModel):
         description="Every version held, winner first; more than one means concurrent writes."
     )
     context: str = Field(description=CONTEXT_DESCRIPTION)
+    value_omitted: bool = Field(
+        default=False,
+        description="In the answer of a PUT or DELETE: true when the versions' values (each"
+        f" counted once) encode to more than {VALUE_INLINE_MAX} bytes; they are then null"
+        " (the writer has its value; a GET returns them all). Always false in a GET.",
+    )
     written: str | None = Field(
         default=None,
         description="In the answer of a PUT or DELETE: the dot of the version this request"
@@ -96,7 +151,14 @@ class WatchEvent(BaseModel):
 
     topic: str
     key: str
-    value: dict[str, Any] | None = Field(description="The winning value; null when deleted.")
+    value: dict[str, Any] | None = Field(
+        description="The winning value; null when deleted, or when value_omitted."
+    )
+    value_omitted: bool = Field(
+        description="True when the versions' values (each counted once) encode to more than"
+        f" {VALUE_INLINE_MAX} bytes: then `value` and every sibling's `value` are null (dots,"
+        " tombstones and the context are kept), and the client GETs the item for them."
+    )
     dot: str | None = Field(description="The winning version's dot; null if nothing is held.")
     deleted: bool = Field(description="True when every version held is a tombstone.")
     siblings: list[SiblingModel]

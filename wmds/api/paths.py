@@ -1,4 +1,5 @@
-"""The URL paths of the REST API, shared by the server, `RestStore` and the `wmds` command.
+"""The URL paths and a few constants of the REST API, shared by the server, `RestStore` and
+the `wmds` command.
 
 Kept free of FastAPI and httpx (this package's ``__init__`` loads the app lazily), so the
 command-line clients start without importing the server.
@@ -10,6 +11,7 @@ from urllib.parse import quote
 
 API_PREFIX = "/api/v1"
 KEEPALIVE_S = 15.0  # seconds between two keep-alive comments of an idle watch stream
+VALUE_INLINE_MAX = 64 * 1024  # bytes: a watch event whose values encode to more is a notice
 
 
 def item_path(topic: str, key: str) -> str:

@@ -12,7 +12,13 @@ from wmds.core.messages import Address
 from wmds.core.sendqueue import LEVELS
 
 MiB = 1024 * 1024
-TOPICS_MAX = 1000  # subscribed topics (their digests must fit 255 beacon parts)
+# Topics held in all (their digests must fit 255 beacon parts), in three shares, so that
+# neither a flood of topics announced by a peer nor one of subscriptions crowds out the
+# others or the team's own topics (`reserved_topics`, always admitted).
+TOPICS_MAX = 1000
+RESERVED_TOPICS_MAX = 100  # `reserved_topics`
+SUBSCRIPTIONS_MAX = 400  # subscribed here (configured, REST, local writes), reserved aside
+REMOTE_TOPICS_MAX = TOPICS_MAX - RESERVED_TOPICS_MAX - SUBSCRIPTIONS_MAX  # 500, subscribe_all
 BEACON_INTERVAL_MAX = 600.0  # s, however large the team
 
 # Alerts and operation state first, then POIs and objects, then positions and commands, then
@@ -31,6 +37,10 @@ TOPIC_PRIORITIES = {
     "snapshots": 4,
 }
 DEFAULT_PRIORITY = 2
+
+# The topics of the team ontology (`wmds.services.ontology.TOPICS`, which the tests check
+# against it; the core imports no service): the default `reserved_topics`.
+TEAM_TOPICS = frozenset(TOPIC_PRIORITIES)
 
 # Topics of the team ontology (docs/ontology.md) where only the latest version matters (a
 # position, a map tile, a velocity command): siblings are resolved at once. Every node of a
@@ -52,6 +62,8 @@ class ReplicaConfig:
     topics: frozenset[str] = frozenset()  # subscriptions
     subscribe_all: bool = False  # store every topic seen on the network
     winner_only: frozenset[str] = frozenset()  # topics resolved to one version at once
+    # Topics never refused for the topic limits above, even when they are reached.
+    reserved_topics: frozenset[str] = TEAM_TOPICS
 
     max_datagram: int = 1200  # bytes of one datagram payload
     max_value_bytes: int = 4 * MiB  # largest value accepted by put (and fragmented)
@@ -95,9 +107,14 @@ class ReplicaConfig:
             raise ValidationError(f"address host must be at most {TEXT_MAX} characters")
         if not 0 <= self.incarnation < 2**30:
             raise ValidationError("incarnation must be in 0..2**30")
-        if len(self.topics) > TOPICS_MAX:
-            raise ValidationError(f"at most {TOPICS_MAX} topics can be subscribed")
-        for topic in self.topics | self.winner_only:
+        if len(self.reserved_topics) > RESERVED_TOPICS_MAX:
+            raise ValidationError(f"at most {RESERVED_TOPICS_MAX} topics can be reserved")
+        if len(self.topics - self.reserved_topics) > SUBSCRIPTIONS_MAX:
+            raise ValidationError(
+                f"at most {SUBSCRIPTIONS_MAX} topics can be subscribed"
+                f" (besides the {len(self.reserved_topics)} reserved ones)"
+            )
+        for topic in self.topics | self.winner_only | self.reserved_topics:
             check_topic(topic)
         if self.max_datagram < 512:
             raise ValidationError("max_datagram must be at least 512 bytes")

@@ -1,11 +1,21 @@
-"""`PeerTable`: what a replica knows of the other nodes, learned from their beacons."""
+"""`PeerTable`: what a replica knows of the other nodes, learned from their beacons.
+
+It is bounded whatever peers announce: at most `PEERS_MAX` peers (the beacons of further new
+ones are ignored until some are lost, so a flood of new ids never pushes out the team already
+known), at most `TOPICS_MAX` topic digests per peer, and an announced beacon interval counts
+for expiry as at most `PEER_INTERVAL_FACTOR` of our own.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from wmds.core.config import BEACON_INTERVAL_MAX, TOPICS_MAX
 from wmds.core.knowledge import Knowledge
 from wmds.core.messages import Address, Beacon, TopicDigest
+
+PEERS_MAX = 1024
+PEER_INTERVAL_FACTOR = 8.0
 
 
 @dataclass
@@ -37,9 +47,10 @@ class PeerInfo:
 
 
 class PeerTable:
-    def __init__(self, timeout_beacons: float) -> None:
+    def __init__(self, timeout_beacons: float, max_peers: int = PEERS_MAX) -> None:
         self._peers: dict[str, PeerInfo] = {}
         self._timeout_beacons = timeout_beacons
+        self._max_peers = max_peers
 
     def __len__(self) -> int:
         return len(self._peers)
@@ -50,13 +61,18 @@ class PeerTable:
     def get(self, node_id: str) -> PeerInfo | None:
         return self._peers.get(node_id)
 
-    def heard_beacon(self, beacon: Beacon, source: Address, now: float) -> tuple[PeerInfo, bool]:
-        """Update (or create) the peer; returns it and whether it is new."""
+    def heard_beacon(
+        self, beacon: Beacon, source: Address, now: float
+    ) -> tuple[PeerInfo, bool] | None:
+        """Update (or create) the peer; returns it and whether it is new, or None for a new
+        peer when the table is full."""
         address = beacon.address or source
-        interval = max(beacon.interval_ms / 1000.0, 0.001)
+        interval = min(max(beacon.interval_ms / 1000.0, 0.001), BEACON_INTERVAL_MAX)
         peer = self._peers.get(beacon.sender)
         new = peer is None
         if peer is None:
+            if len(self._peers) >= self._max_peers:
+                return None
             peer = PeerInfo(
                 beacon.sender, beacon.name, beacon.role, beacon.jaus_id, address, now, interval
             )
@@ -67,7 +83,8 @@ class PeerTable:
         if beacon.part == 0:
             peer.topics = {}
         for digest in beacon.topics:
-            peer.topics[digest.topic] = digest
+            if digest.topic in peer.topics or len(peer.topics) < TOPICS_MAX:
+                peer.topics[digest.topic] = digest
         return peer, new
 
     def forget(self, node_id: str) -> bool:
@@ -79,18 +96,24 @@ class PeerTable:
         if peer is not None:
             peer.last_heard = now
 
+    def heard_since(self, since: float) -> int:
+        """How many peers were heard at `since` or later."""
+        return sum(1 for p in self._peers.values() if p.last_heard >= since)
+
     def expire(self, now: float, own_interval: float) -> list[str]:
         """Forget peers unheard for `timeout_beacons` of their interval, or of ours.
 
         A peer's interval grows with the team, so the one it announced while it was just
         starting may be far shorter than its next one: our own interval (we see about the
-        same team) is the floor that keeps a large team from flapping.
+        same team) is the floor that keeps a large team from flapping. It also bounds the
+        interval a peer may claim: one that announced an hour is lost within 4 x 8 of ours.
         """
         floor = max(self._timeout_beacons * own_interval, 3.0)
+        ceiling = PEER_INTERVAL_FACTOR * own_interval
         lost = [
             p.node_id
             for p in self._peers.values()
-            if now - p.last_heard > max(self._timeout_beacons * p.interval, floor)
+            if now - p.last_heard > max(self._timeout_beacons * min(p.interval, ceiling), floor)
         ]
         for node_id in lost:
             del self._peers[node_id]

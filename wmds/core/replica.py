@@ -20,13 +20,20 @@ from wmds.core.codec import (
     encode_busy,
     encode_end,
     encode_leave,
+    encode_nack,
     encode_records,
     encode_request,
     packb,
     peek_type,
     value_size,
 )
-from wmds.core.config import BEACON_INTERVAL_MAX, TOPICS_MAX, ReplicaConfig
+from wmds.core.config import (
+    BEACON_INTERVAL_MAX,
+    REMOTE_TOPICS_MAX,
+    SUBSCRIPTIONS_MAX,
+    TOPICS_MAX,
+    ReplicaConfig,
+)
 from wmds.core.errors import DecodeError, LimitError, NotSubscribedError
 from wmds.core.events import (
     Event,
@@ -116,6 +123,7 @@ class Replica:
         self._stores: dict[str, TopicStore] = {}
         for topic in sorted(config.topics):
             self._stores[topic] = self._new_store(topic)
+        self._remote_topics: set[str] = set()  # held because the network named them
         self._dropped_topics: set[str] = set()
         self._peers = PeerTable(config.peer_timeout_beacons)
         self._events: deque[Event] = deque()
@@ -136,6 +144,7 @@ class Replica:
             config.reassembly_bytes,
             config.nack_delay,
             config.max_nacks,
+            self.stats.dropped,
         )
         self._pending_writes: dict[str, list[Record]] = {}
         self._flush_at: float | None = None
@@ -148,6 +157,7 @@ class Replica:
         self._started = False
         self._next_beacon = 0.0
         self._next_expiry = 0.0
+        self._interval = config.beacon_interval  # the last one computed
 
     # -- local API -----------------------------------------------------------------------
 
@@ -202,13 +212,21 @@ class Replica:
         return sorted(self._stores)
 
     def subscribe(self, topic: str) -> None:
-        check_topic(topic)
+        """Store and relay `topic` from now on. LimitError beyond `SUBSCRIPTIONS_MAX` topics
+        subscribed here (the reserved ones aside: they are always admitted)."""
+        self.check_subscribe(topic)
         if topic not in self._stores:
-            if len(self._stores) >= TOPICS_MAX:
-                raise LimitError(f"at most {TOPICS_MAX} topics can be subscribed")
-            # A drop reported earlier stays reported: storage applies drops before writes.
-            self._stores[topic] = self._new_store(topic)
-            self._events.append(TopicSubscribed(topic))
+            self._add_store(topic)
+
+    def check_subscribe(self, topic: str) -> None:
+        """Raise (ValidationError, LimitError) if `subscribe(topic)` would."""
+        check_topic(topic)
+        if topic not in self._stores and not self._admits(topic, remote=False):
+            reserved = len(self.config.reserved_topics)
+            raise LimitError(
+                f"at most {SUBSCRIPTIONS_MAX} topics can be subscribed besides the {reserved}"
+                f" reserved ones (and at most {TOPICS_MAX} held in all)"
+            )
 
     def catch_up(self, topic: str, now: float) -> bool:
         """Ask soon (after `request_jitter`) for what `topic` lacks, from the peer whose last
@@ -237,6 +255,7 @@ class Replica:
     def unsubscribe(self, topic: str) -> None:
         """Stop storing and relaying `topic`; its local data is dropped."""
         store = self._stores.pop(topic, None)
+        self._remote_topics.discard(topic)
         if store is not None:
             self.set_counter_floor(topic, store.counter)
             self._dropped_topics.add(topic)
@@ -268,10 +287,15 @@ class Replica:
     def load_topic(
         self, topic: str, records: list[Record], knowledge: Knowledge, counter: int
     ) -> None:
-        """Restore a topic saved by the storage layer (subscribing to it)."""
+        """Restore a topic saved by the storage layer (subscribing to it). Not refused for
+        the topic limits: what the file holds was admitted when it was written."""
         store = self._new_store(topic)
         store.load(records, knowledge, max(counter, store.counter))
         self._stores[topic] = store
+        # When subscribing to all, a topic not configured was most likely seen on the network.
+        config = self.config
+        if config.subscribe_all and topic not in config.topics | config.reserved_topics:
+            self._remote_topics.add(topic)
 
     def set_counter_floor(self, topic: str, counter: int) -> None:
         """Never use a counter up to `counter` in `topic` (a topic saved but not loaded)."""
@@ -311,13 +335,13 @@ class Replica:
     def handle_timer(self, now: float) -> None:
         if not self._started:
             self._started = True
-            self._next_beacon = now + self._rng.uniform(0, 0.1) * self._beacon_interval()
+            self._next_beacon = now + self._rng.uniform(0, 0.1) * self._beacon_interval(now)
             self._next_expiry = now + EXPIRY_CHECK
         if self._flush_at is not None and now >= self._flush_at:
             self._flush_writes(now)
         if now >= self._next_beacon:
-            self._send_beacon()
-            interval = self._beacon_interval()
+            interval = self._beacon_interval(now)
+            self._send_beacon(interval)
             jitter = self.config.beacon_jitter
             self._next_beacon = now + interval * self._rng.uniform(1 - jitter, 1 + jitter)
         for topic, (when, peer, address) in list(self._scheduled.items()):
@@ -329,12 +353,19 @@ class Replica:
                 del self._outstanding[topic]
                 self._events.append(SyncFinished(topic, pending.peer, pending.records, False))
         nacks, abandoned = self._reassembler.due(now)
-        self._urgent.extend(nacks)
+        for sender, nack in nacks:
+            # Only to an address a beacon announced: a fragment's source address may be
+            # anyone's, and a flood of fragments must not become a flood of Nacks to it.
+            peer = self._peers.get(sender)
+            if peer is None:
+                self.stats.ignored["nack_unknown_peer"] += 1
+            else:
+                self._urgent.append((encode_nack(nack), peer.address))
         if abandoned:
             self.stats.dropped["reassembly_timeout"] += abandoned
         if now >= self._next_expiry:
             self._next_expiry = now + EXPIRY_CHECK
-            for node_id in self._peers.expire(now, self._beacon_interval()):
+            for node_id in self._peers.expire(now, self._beacon_interval(now)):
                 self._events.append(PeerLost(node_id))
             self._busy_until = {p: t for p, t in self._busy_until.items() if t > now}
 
@@ -392,7 +423,11 @@ class Replica:
             self._on_nack(message, addr, now)
 
     def _on_beacon(self, beacon: Beacon, addr: Address, now: float) -> None:
-        peer, new = self._peers.heard_beacon(beacon, addr, now)
+        heard = self._peers.heard_beacon(beacon, addr, now)
+        if heard is None:
+            self.stats.ignored["peer_limit"] += 1
+            return
+        peer, new = heard
         if new:
             self._events.append(PeerJoined(replace(peer, topics=dict(peer.topics))))
         for digest in beacon.topics:
@@ -410,7 +445,8 @@ class Replica:
     def _on_records(self, message: Records, addr: Address, now: float) -> None:
         store = self._store_for(message.topic)
         if store is None:
-            self.stats.ignored["not_subscribed"] += 1
+            if not self.config.subscribe_all:  # else counted as `topic_limit`
+                self.stats.ignored["not_subscribed"] += 1
             return
         self._peers.heard(message.sender, now)
         changed: dict[str, None] = {}
@@ -469,7 +505,8 @@ class Replica:
         self._check_answer(end.topic)
 
     def _on_busy(self, busy: Busy, now: float) -> None:
-        self._busy_until[busy.sender] = now + busy.retry_ms / 1000.0
+        if self._peers.get(busy.sender) is not None:  # kept per peer: bounded
+            self._busy_until[busy.sender] = now + busy.retry_ms / 1000.0
         pending = self._outstanding.get(busy.topic)
         if pending is None or pending.req_id != busy.req_id:
             self.stats.ignored["late_answer"] += 1
@@ -510,7 +547,7 @@ class Replica:
         self._events.append(SyncFinished(topic, pending.peer, pending.records, True))
 
     def _on_fragment(self, fragment: Fragment, addr: Address, now: float) -> None:
-        data, outcome = self._reassembler.add(fragment, addr, now)
+        data, outcome = self._reassembler.add(fragment, now)
         if data is None:
             if outcome not in ("stored", "duplicate"):
                 self.stats.dropped[f"fragment_{outcome}"] += 1
@@ -558,13 +595,13 @@ class Replica:
                 else:
                     self._queue_bulk(data, None, None, topic, now)
 
-    def _send_beacon(self) -> None:
+    def _send_beacon(self, interval: float) -> None:
         """Multicast the beacon, split by topic into parts that each fit one datagram."""
         digests = []
         for topic, store in sorted(self._stores.items()):
             count, hash_ = store.knowledge.digest()
             digests.append(TopicDigest(topic, count, hash_))
-        interval_ms = round(self._beacon_interval() * 1000)
+        interval_ms = round(interval * 1000)
 
         def beacon(part: int, parts: int, topics: list[TopicDigest]) -> bytes:
             config = self.config
@@ -596,10 +633,15 @@ class Replica:
         for index, chunk in enumerate(chunks):
             self._urgent.append((beacon(index, len(chunks), chunk), None))
 
-    def _beacon_interval(self) -> float:
-        team = len(self._peers) + 1
-        interval = self.config.beacon_interval * max(1.0, team / self.config.beacon_team_scale)
-        return min(interval, BEACON_INTERVAL_MAX)
+    def _beacon_interval(self, now: float) -> float:
+        """Our interval, grown with the team: the peers heard within `peer_timeout_beacons`
+        of our last interval (entries kept longer, e.g. of peers that announced a long
+        interval and fell silent, do not count)."""
+        config = self.config
+        team = self._peers.heard_since(now - config.peer_timeout_beacons * self._interval) + 1
+        interval = config.beacon_interval * max(1.0, team / config.beacon_team_scale)
+        self._interval = min(interval, BEACON_INTERVAL_MAX)
+        return self._interval
 
     def _schedule_request(self, topic: str, peer: str, address: Address, when: float) -> None:
         if topic in self._outstanding or topic in self._scheduled:
@@ -660,11 +702,35 @@ class Replica:
         return store
 
     def _store_for(self, topic: str) -> TopicStore | None:
-        """The store for a topic seen on the network (created when subscribing to all)."""
+        """The store for a topic seen on the network (created when subscribing to all, if
+        the topic limits admit it; otherwise counted, and the caller skips the topic)."""
         store = self._stores.get(topic)
         if store is None and self.config.subscribe_all:
-            self.subscribe(topic)
-            store = self._stores[topic]
+            if not self._admits(topic, remote=True):
+                self.stats.ignored["topic_limit"] += 1
+                return None
+            store = self._add_store(topic)
+            if topic not in self.config.reserved_topics:
+                self._remote_topics.add(topic)
+        return store
+
+    def _admits(self, topic: str, remote: bool) -> bool:
+        """Whether a topic not held may be added: a reserved one always; else within its
+        share (network-named or subscribed here) and the total."""
+        if topic in self.config.reserved_topics:
+            return True
+        if len(self._stores) >= TOPICS_MAX:  # the shares keep within it; restored topics need not
+            return False
+        if remote:
+            return len(self._remote_topics) < REMOTE_TOPICS_MAX
+        reserved = self.config.reserved_topics
+        local = sum(1 for t in self._stores if t not in reserved and t not in self._remote_topics)
+        return local < SUBSCRIPTIONS_MAX
+
+    def _add_store(self, topic: str) -> TopicStore:
+        # A drop reported earlier stays reported: storage applies drops before writes.
+        store = self._stores[topic] = self._new_store(topic)
+        self._events.append(TopicSubscribed(topic))
         return store
 
     def _read_store(self, topic: str) -> TopicStore | None:

@@ -1,11 +1,13 @@
 """The team-key security layer: every datagram sealed under the team key, checked on receipt.
 
-Sans-IO apart from the small key and nonce-counter files. `seal` seals and opens datagrams,
-`window` guards against replays, `nonces` hands out never-repeated counters, `keys` makes,
-loads and chooses team key files, `factory` puts them together for a node. docs/security.md
+Sans-IO apart from the small key files. `seal` seals and opens datagrams, `window` guards
+against replays, `budget` bounds the decryptions spent on forgeries, `nonces` hands out
+never-repeated counters (their mark kept in the node's store), `keys` makes, loads and chooses
+team key files, `factory` puts them together for a node. docs/security.md
 describes the format, the threat model and key handling.
 """
 
+from wmds.security.budget import FailureBudget
 from wmds.security.factory import NONCE_FILE_NAME, make_sealer
 from wmds.security.keys import (
     ENV_CONFIG_DIR,
@@ -20,10 +22,12 @@ from wmds.security.keys import (
 )
 from wmds.security.nonces import (
     COUNTER_MAX,
-    FileNonceSource,
+    MarkStore,
     MemoryNonceSource,
     NonceError,
     NonceSource,
+    StoreNonceSource,
+    read_counter_file,
 )
 from wmds.security.seal import (
     INSECURE_WARNING,
@@ -46,8 +50,9 @@ __all__ = [
     "MAX_OVERHEAD",
     "NONCE_FILE_NAME",
     "DatagramSealer",
-    "FileNonceSource",
+    "FailureBudget",
     "KeyFileError",
+    "MarkStore",
     "MemoryNonceSource",
     "NonceError",
     "NonceSource",
@@ -56,6 +61,7 @@ __all__ = [
     "ResolvedKey",
     "SealError",
     "SenderWindows",
+    "StoreNonceSource",
     "TeamSealer",
     "default_key_path",
     "derive_subkey",
@@ -64,6 +70,7 @@ __all__ = [
     "key_id",
     "load_key",
     "make_sealer",
+    "read_counter_file",
     "resolve_team_key",
     "status_line",
 ]

@@ -1,8 +1,9 @@
 """`make_sealer`: the sealer a node runs with, from its resolved key and data directory.
 
-The nonce counter file lives in the node's data directory (`NONCE_FILE_NAME`), beside its
-SQLite file, because both belong to one node id: a data directory wiped or copied must not
-keep the node id, or its counters would start over and repeat nonces (docs/security.md).
+The nonce counters are kept in the node's store, with its node id (`StoreNonceSource`): the
+source made here is attached to the store by the node at start (`wmds.aio.Node`), so a
+counter can only be lost together with the node id it belongs to (docs/security.md §3). The
+counter file of earlier versions (`NONCE_FILE_NAME`, in the data directory) is adopted then.
 """
 
 from __future__ import annotations
@@ -11,11 +12,11 @@ import os
 from pathlib import Path
 
 from wmds.security.keys import ResolvedKey
-from wmds.security.nonces import DEFAULT_BLOCK, FileNonceSource
+from wmds.security.nonces import DEFAULT_BLOCK, LEGACY_FILE_NAME, StoreNonceSource
 from wmds.security.seal import DatagramSealer, PlainSealer, TeamSealer
 from wmds.security.window import DEFAULT_WINDOW
 
-NONCE_FILE_NAME = "seal.counter"
+NONCE_FILE_NAME = LEGACY_FILE_NAME
 
 
 def make_sealer(
@@ -25,17 +26,13 @@ def make_sealer(
     *,
     window: int = DEFAULT_WINDOW,
     block: int = DEFAULT_BLOCK,
-) -> tuple[DatagramSealer, FileNonceSource | None]:
-    """The sealer for `sender_id`, and the nonce source to close when the node stops.
+) -> tuple[DatagramSealer, StoreNonceSource | None]:
+    """The sealer for `sender_id`, and its nonce source: the node attaches its store to it
+    (`StoreNonceSource.attach`) before sealing, and closes it when it stops.
 
-    Insecure keys give a `PlainSealer` and no nonce source. Raises `NonceError` when the
-    counter file cannot be used (in use by another process, corrupt, unwritable).
+    Insecure keys give a `PlainSealer` and no nonce source.
     """
     if resolved.insecure or resolved.key is None:
         return PlainSealer(), None
-    nonces = FileNonceSource(Path(data_dir) / NONCE_FILE_NAME, block=block)
-    try:
-        return TeamSealer(resolved.key, sender_id, nonces, window=window), nonces
-    except BaseException:
-        nonces.close()
-        raise
+    nonces = StoreNonceSource(block=block, legacy_file=Path(data_dir) / NONCE_FILE_NAME)
+    return TeamSealer(resolved.key, sender_id, nonces, window=window), nonces

@@ -58,7 +58,8 @@ def generate_key_file(path: str | os.PathLike[str], *, force: bool = False) -> b
     path = Path(path).expanduser()
     if path.exists() and not force:
         raise KeyFileError(
-            f"{path} already exists; not overwriting a team key (delete it first to replace it)"
+            f"{path} already exists; not overwriting a team key (`wmds keygen --force {path}`"
+            " replaces it, and then every teammate needs the new key)"
         )
     if path.is_dir():
         raise KeyFileError(f"{path} is a directory, not a key file")

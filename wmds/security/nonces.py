@@ -1,45 +1,64 @@
 """Nonce counters for sealing: never repeated for a sender, across restarts and crashes.
 
 A `NonceSource` hands out the 64-bit counters that, with the sender's subkey, make each
-datagram's AEAD nonce. `FileNonceSource` persists them without an fsync per datagram: it
-reserves blocks of `block` counters by writing the start of the *next* block to a small file
-(write a temporary file, fsync it, rename it over the old one, fsync the directory) before it
-hands out the first counter of the current block. After a crash, even a SIGKILL or a power
-loss after the rename, the next run starts at the reserved mark, above every counter the dead
-run could have used; at most one block is skipped per restart. `MemoryNonceSource` is for tests
-and for `--insecure`. Counters start at 1 and stop (`NonceError`) after 2**64 - 1.
+datagram's AEAD nonce. `StoreNonceSource` persists them without a write per datagram: it
+reserves blocks of `block` counters by raising a *mark* kept in the node's store (a
+`MarkStore`: `wmds.storage.SqliteStorage`, in the same file as the node id) before it hands
+out the first counter of a block. The store makes the new mark durable before it returns
+(one fsync per block), so after a crash, even a SIGKILL or a power loss, the next run starts
+at the mark, above every counter the dead run could have used; at most one block is skipped
+per restart. `MemoryNonceSource` is for tests and for `--insecure`. Counters start at 1 and
+stop (`NonceError`) after 2**64 - 1.
 
-The file holds one decimal number and a newline: the first counter a new run may use. It is
-locked (``flock`` on ``FILE.lock``) while a source has it open, so two processes can never
-draw counters from one file.
+Why in the store and not in a file of its own: a counter file can be deleted, truncated or
+replaced by an older copy apart from the store that holds the node id, and every one of these
+restarted the counters of a node id that had used them (reused nonces). Kept with the node id,
+the mark is lost only with it, and a store without its node id is a new node with a new
+subkey. The counter file of earlier versions (`LEGACY_FILE_NAME`) is read once, adopted into
+the store and removed (`StoreNonceSource.attach`).
 """
 
 from __future__ import annotations
 
-import fcntl
 import os
+from contextlib import suppress
 from pathlib import Path
-from types import TracebackType
 from typing import Protocol
 
 from wmds.core.errors import WmdsError
 
 COUNTER_MAX = 2**64 - 1
 DEFAULT_BLOCK = 65536
+LEGACY_FILE_NAME = "seal.counter"  # where earlier versions kept the mark (one number, newline)
 
 
 class NonceError(WmdsError):
-    """The nonce counter file cannot be used, or the counters are exhausted."""
+    """The nonce counters cannot be used (no store, the store failed), or are exhausted."""
 
 
 class NonceSource(Protocol):
-    start: int  # the first counter of this run: every lower one may have been used before
+    @property
+    def start(self) -> int:
+        """The first counter of this run: every lower one may have been used before."""
+        ...
 
     def next(self) -> int:
         """The next counter, never given out before for this sender; raises `NonceError`."""
         ...
 
     def close(self) -> None: ...
+
+
+class MarkStore(Protocol):
+    """Where a node's nonce mark lives: the first counter the node may still use."""
+
+    def seal_mark(self) -> int | None:
+        """The mark, or None when the store holds none for its node id (lost)."""
+        ...
+
+    def reserve_seal_mark(self, mark: int) -> None:
+        """Raise the mark to `mark` (never lower it), durably before returning."""
+        ...
 
 
 class MemoryNonceSource:
@@ -62,113 +81,117 @@ class MemoryNonceSource:
         pass
 
 
-class FileNonceSource:
-    """Counters persisted in blocks to `path` (in the node's data directory)."""
+class StoreNonceSource:
+    """Counters reserved in blocks in the node's store; hands out none until `attach`ed.
 
-    def __init__(self, path: str | os.PathLike[str], *, block: int = DEFAULT_BLOCK) -> None:
+    A node makes its sealer before its store is ready for it, so the source is made
+    unattached (`wmds.security.make_sealer`) and the node attaches its store at start.
+    `legacy_file`, when given, is the counter file of an earlier version, adopted at `attach`.
+    """
+
+    def __init__(self, *, block: int = DEFAULT_BLOCK, legacy_file: Path | None = None) -> None:
         if block < 1:
             raise ValueError(f"block must be at least 1, not {block}")
-        self.path = Path(path)
         self.block = block
-        self._lock_fd: int | None = None
-        self._lock()
-        try:
-            self.start = self._read()
-        except BaseException:
-            self.close()
-            raise
-        self._next = self.start
-        self._reserved = self.start  # counters below this are covered by the file's mark
+        self.legacy_file = legacy_file
+        self._store: MarkStore | None = None
+        self._closed = False
+        self._start = 0
+        self._next = 0
+        self._reserved = 0  # counters below this are covered by the store's mark
+
+    def attach(self, store: MarkStore) -> bool:
+        """Draw counters from `store` from now on; False (and unattached) when the store
+        holds no mark and no earlier counter file gives one: which counters its node id used
+        is unknown, so it must not seal under that id again (the node takes a new one).
+
+        A counter file of an earlier version is adopted (the mark becomes the higher of the
+        two) and removed; a corrupt one counts as none.
+        """
+        if self._closed:
+            raise NonceError("this nonce source is closed")
+        mark = store.seal_mark()
+        legacy = self._read_legacy()
+        if mark is None and legacy is None:
+            return False
+        start = max(m for m in (mark, legacy) if m is not None)
+        if start != mark:
+            store.reserve_seal_mark(start)
+        self._remove_legacy()
+        self._store = store
+        self._start = self._next = self._reserved = start
+        return True
+
+    @property
+    def attached(self) -> bool:
+        return self._store is not None
+
+    @property
+    def start(self) -> int:
+        if self._store is None:
+            raise NonceError("the nonce source is not attached to the node's store")
+        return self._start
+
+    @property
+    def reserved(self) -> int:
+        """The mark in the store: the first counter the next run will use."""
+        return self._reserved
 
     def next(self) -> int:
-        if self._lock_fd is None:
-            raise NonceError(f"nonce counter file {self.path} is closed")
+        store = self._store
+        if store is None:
+            state = "closed" if self._closed else "not attached to the node's store"
+            raise NonceError(f"the nonce source is {state}: nothing can be sealed")
         counter = self._next
         if counter >= self._reserved:
             if counter > COUNTER_MAX:
                 raise NonceError(
-                    f"nonce counters of {self.path} are exhausted (2**64 - 1 used);"
+                    "nonce counters are exhausted (2**64 - 1 used):"
                     " use a new team key or a new node id"
                 )
             mark = min(counter + self.block, COUNTER_MAX + 1)
-            self._write(mark)
+            store.reserve_seal_mark(mark)  # durable before the block's first counter is used
             self._reserved = mark
         self._next = counter + 1
         return counter
 
-    @property
-    def reserved(self) -> int:
-        """The mark on disk: the first counter the next run will use."""
-        return self._reserved
-
     def close(self) -> None:
-        if self._lock_fd is not None:
-            os.close(self._lock_fd)  # releases the flock
-            self._lock_fd = None
-
-    def __enter__(self) -> FileNonceSource:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
+        self._store = None
+        self._closed = True
 
     def __repr__(self) -> str:
-        return f"FileNonceSource({str(self.path)!r}, next={self._next}, reserved={self._reserved})"
+        return f"StoreNonceSource(next={self._next}, reserved={self._reserved})"
 
-    # -- the file ------------------------------------------------------------------------
+    # -- the counter file of earlier versions --------------------------------------------
 
-    def _lock(self) -> None:
-        lock_path = self.path.with_name(self.path.name + ".lock")
+    def _read_legacy(self) -> int | None:
+        if self.legacy_file is None:
+            return None
         try:
-            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o600)
-        except OSError as exc:
-            raise NonceError(f"cannot open nonce lock file {lock_path}: {exc.strerror}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise NonceError(
-                f"nonce counter file {self.path} is in use by another process:"
-                " a data directory belongs to one running node"
-            ) from None
-        self._lock_fd = fd
+            return read_counter_file(self.legacy_file)
+        except NonceError:
+            return None
 
-    def _read(self) -> int:
-        try:
-            text = self.path.read_text(encoding="ascii")
-        except FileNotFoundError:
-            return 1
-        except (OSError, UnicodeDecodeError) as exc:
-            raise NonceError(f"cannot read nonce counter file {self.path}: {exc}") from None
-        value = text.strip()
-        if not value.isdigit() or not value.isascii() or not 1 <= int(value) <= COUNTER_MAX + 1:
-            raise NonceError(
-                f"nonce counter file {self.path} is corrupt (it should hold one number in"
-                f" 1..2**64, not {text[:40]!r}); starting over could reuse nonces, so fix it by"
-                " hand with a number above any counter used, or give the node a new id"
-            )
-        return int(value)
+    def _remove_legacy(self) -> None:
+        if self.legacy_file is None:
+            return
+        lock = self.legacy_file.with_name(self.legacy_file.name + ".lock")
+        for path in (self.legacy_file, lock):
+            with suppress(OSError):  # harmless: the store's mark is what counts from now on
+                path.unlink(missing_ok=True)
 
-    def _write(self, mark: int) -> None:
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-            with os.fdopen(fd, "wb") as file:
-                file.write(f"{mark}\n".encode("ascii"))
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(tmp, self.path)
-            dir_fd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
-        except OSError as exc:
-            raise NonceError(
-                f"cannot reserve nonce counters in {self.path}: {exc.strerror or exc}"
-            ) from None
+
+def read_counter_file(path: str | os.PathLike[str]) -> int | None:
+    """The mark in a counter file of an earlier version (one number and a newline), None
+    when there is no such file; `NonceError` when it is unreadable or corrupt."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="ascii")
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise NonceError(f"cannot read nonce counter file {path}: {exc}") from None
+    value = text.strip()
+    if not value.isdigit() or not value.isascii() or not 1 <= int(value) <= COUNTER_MAX + 1:
+        raise NonceError(f"nonce counter file {path} is corrupt (not a number in 1..2**64)")
+    return int(value)

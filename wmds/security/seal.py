@@ -24,12 +24,17 @@ a key however many senders share the team key. A sealed datagram is `30 + n` byt
 its plaintext (`overhead`). The key id lets a node tell another team's datagrams
 ("wrong_team") from forgeries ("bad_seal") without trying to decrypt them. Receiving, a
 `TeamSealer` keeps a replay window per sender (`wmds.security.window`), updated only by
-datagrams that authenticate.
+datagrams that authenticate, caches the subkeys of senders that authenticated, and, given the
+source address and the time, drops datagrams of uncached senders from a source that keeps
+sending forgeries before any cryptography (`wmds.security.budget`, reason "throttled").
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 from collections import OrderedDict
+from collections.abc import Hashable
 from typing import Literal, Protocol
 
 from cryptography.exceptions import InvalidTag
@@ -39,6 +44,7 @@ from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from wmds.core.errors import ValidationError, WmdsError
 from wmds.core.ids import NODE_ID_MAX, check_node_id
+from wmds.security.budget import FailureBudget
 from wmds.security.nonces import COUNTER_MAX, NonceSource
 from wmds.security.window import DEFAULT_MAX_SENDERS, DEFAULT_WINDOW, SenderWindows
 
@@ -59,7 +65,7 @@ INSECURE_WARNING = (
     " anyone on the network can read and change the world model"
 )
 
-SealReason = Literal["malformed", "bad_seal", "replay", "wrong_team"]
+SealReason = Literal["malformed", "bad_seal", "replay", "wrong_team", "throttled"]
 
 
 class SealError(WmdsError):
@@ -78,8 +84,8 @@ class DatagramSealer(Protocol):
 
     def seal(self, plaintext: bytes) -> bytes: ...
 
-    def open(self, datagram: bytes) -> bytes:
-        """The plaintext of `datagram`; raises `SealError`."""
+    def open(self, datagram: bytes, source: Hashable = None, now: float | None = None) -> bytes:
+        """The plaintext of `datagram` (received from `source` at `now`); raises `SealError`."""
         ...
 
 
@@ -93,7 +99,7 @@ class PlainSealer:
     def seal(self, plaintext: bytes) -> bytes:
         return bytes(plaintext)
 
-    def open(self, datagram: bytes) -> bytes:
+    def open(self, datagram: bytes, source: Hashable = None, now: float | None = None) -> bytes:
         return bytes(datagram)
 
 
@@ -113,12 +119,34 @@ def _hkdf(key: bytes, info: bytes, length: int) -> bytes:
     return HKDF(algorithm=SHA256(), length=length, salt=SALT, info=info).derive(key)
 
 
+class _SubkeyDeriver:
+    """`derive_subkey` for one team key, cheaper: HKDF's extract step is done once.
+
+    HKDF-SHA256 (RFC 5869) of a 32-byte output is ``HMAC(PRK, info || 0x01)`` with
+    ``PRK = HMAC(salt, key)``; the HMAC keyed with the PRK is kept and copied per sender.
+    The subkeys are the same bytes (tests compare them with `derive_subkey`).
+    """
+
+    __slots__ = ("_expand",)
+
+    def __init__(self, key: bytes) -> None:
+        prk = hmac.digest(SALT, key, hashlib.sha256)
+        self._expand = hmac.new(prk, digestmod=hashlib.sha256)
+
+    def __call__(self, sender: bytes) -> bytes:
+        mac = self._expand.copy()
+        mac.update(b"datagram:" + sender + b"\x01")
+        return mac.digest()
+
+
 class TeamSealer:
     """Seals as `sender_id` with counters from `nonces`; opens what teammates sealed.
 
     `window` counters per sender are remembered for replay protection (out-of-order arrival
-    within the window is fine); at most `max_senders` senders are tracked, the least recently
-    heard forgotten first. Not thread-safe: use it from one thread (the event loop).
+    within the window is fine); at most `max_senders` senders are tracked, and their subkeys
+    cached, the least recently heard forgotten first. `budget` bounds the decryptions spent
+    on forgeries when `open` is given the time (None: no budget). Not thread-safe: use it
+    from one thread (the event loop).
     """
 
     insecure = False
@@ -131,15 +159,17 @@ class TeamSealer:
         *,
         window: int = DEFAULT_WINDOW,
         max_senders: int = DEFAULT_MAX_SENDERS,
+        budget: FailureBudget | None = None,
     ) -> None:
         key = bytes(key)
         self.sender_id = check_node_id(sender_id)
         self.key_id = key_id(key)
-        self._key = key
+        self._derive = _SubkeyDeriver(key)
         self._nonces = nonces
         self._windows = SenderWindows(window, max_senders)
         self._aeads: OrderedDict[str, ChaCha20Poly1305] = OrderedDict()
         self._max_senders = max_senders
+        self.budget = FailureBudget() if budget is None else budget
         self._own_aead = ChaCha20Poly1305(derive_subkey(key, sender_id))
         sender = sender_id.encode("ascii")
         self._prefix = bytes([FORMAT_TAG]) + self.key_id + bytes([len(sender)]) + sender
@@ -153,7 +183,13 @@ class TeamSealer:
             _NONCE_PAD + header[-COUNTER_SIZE:], plaintext, header
         )
 
-    def open(self, datagram: bytes) -> bytes:
+    def open(self, datagram: bytes, source: Hashable = None, now: float | None = None) -> bytes:
+        """The plaintext of `datagram`, received from `source` (its address) at `now`.
+
+        With `now`, a datagram of a sender whose subkey is not cached is dropped as
+        "throttled", before any cryptography, while `source` (or all sources together) is
+        out of its budget of failed decryptions (`FailureBudget`).
+        """
         data = bytes(datagram)
         sender, counter, body_at = self._parse(data)
         if data[1 : _SENDER_AT - 1] != self.key_id:
@@ -170,16 +206,32 @@ class TeamSealer:
         why = self._windows.check(sender, counter)
         if why is not None:
             raise SealError("replay", f"counter {counter} of {sender!r} is {why}", sender)
-        aead = self._aead_for(sender)
+        aead = self._own_aead if sender == self.sender_id else self._aeads.get(sender)
+        cached = aead is not None
+        if aead is None:
+            # Not cached until a datagram authenticates: forged sender ids cannot evict teammates.
+            if now is not None and not self.budget.allows(source, now):
+                raise SealError(
+                    "throttled",
+                    f"datagram claiming to be from {sender!r} not decrypted: its source sent"
+                    " too many that did not authenticate",
+                    sender,
+                )
+            aead = ChaCha20Poly1305(self._derive(data[_SENDER_AT : body_at - COUNTER_SIZE]))
         nonce = _NONCE_PAD + data[body_at - COUNTER_SIZE : body_at]
         try:
             plaintext = aead.decrypt(nonce, data[body_at:], data[:body_at])
         except InvalidTag:
+            if now is not None:
+                self.budget.charge(source, now)
             raise SealError(
                 "bad_seal", f"datagram claiming to be from {sender!r} does not authenticate", sender
             ) from None
         self._windows.accept(sender, counter)
-        self._remember(sender, aead)
+        if not cached:
+            self._remember(sender, aead)
+        elif sender != self.sender_id:
+            self._aeads.move_to_end(sender)
         return plaintext
 
     def replay_top(self, sender: str) -> int:
@@ -211,20 +263,8 @@ class TeamSealer:
             raise SealError("malformed", f"counter {counter} of {sender!r} is not in 1..2**64-1")
         return sender, counter, body_at
 
-    def _aead_for(self, sender: str) -> ChaCha20Poly1305:
-        if sender == self.sender_id:
-            return self._own_aead
-        aead = self._aeads.get(sender)
-        if aead is None:
-            # Not cached until a datagram authenticates: forged sender ids cannot evict teammates.
-            aead = ChaCha20Poly1305(derive_subkey(self._key, sender))
-        return aead
-
     def _remember(self, sender: str, aead: ChaCha20Poly1305) -> None:
         if sender == self.sender_id:
-            return
-        if sender in self._aeads:
-            self._aeads.move_to_end(sender)
             return
         self._aeads[sender] = aead
         if len(self._aeads) > self._max_senders:

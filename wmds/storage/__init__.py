@@ -17,6 +17,7 @@ from wmds.storage.sqlite import (
     SqliteStorage,
     open_replica,
     persist,
+    start_replica,
 )
 
 __all__ = [
@@ -26,4 +27,5 @@ __all__ = [
     "StorageError",
     "open_replica",
     "persist",
+    "start_replica",
 ]

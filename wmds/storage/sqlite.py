@@ -28,13 +28,23 @@ Rules this module keeps:
 - **One node per file.** The node id is claimed on first use; opening the file for another
   node id raises. By default the file is locked for as long as it is open
   (``locking_mode=EXCLUSIVE``), so a second process cannot write the same node's counters.
+- **The nonce mark lives with the node id.** ``meta.seal_mark`` is the first sealing counter
+  (`wmds.security.nonces`) the node may still use, written with the node id when it is
+  claimed and raised by `reserve_seal_mark` in a commit synced in any mode and copied into
+  the database file at once (a checkpoint, as for `begin_run`'s mark: deleting ``-wal`` after
+  a crash never takes them back). It cannot be lost apart from the node id: a store whose
+  mark is missing (from before it was kept here) has its node id replaced by
+  `take_new_node_id` before its node seals again.
+- **Private.** A new file is created with mode 0600 (its WAL inherits the mode), whatever the
+  umask.
 - **Topics the replica does not subscribe to are not loaded, and their rows are left alone**
   (see `skipped_topics`, and `load_topic` to load one later). If the replica then creates a
   fresh store for such a topic (e.g. `Replica.subscribe`), the first save of that store
   replaces the topic's rows with the store's state: the file never mixes two stores of a topic.
   The same holds for any store `save` has not loaded or saved before.
 
-Schema (version 1): ``meta(name, value)`` holds ``format='wmds'``, ``schema`` and ``node_id``;
+Schema (version 1): ``meta(name, value)`` holds ``format='wmds'``, ``schema``, ``node_id``,
+``seal_mark`` (decimal text: it may reach 2**64), ``epoch``, ``running`` and ``incarnation``;
 ``counters(topic, counter)``; ``records(topic, origin, counter, key, value, context)`` keyed by
 the dot, indexed by ``(topic, key)``; ``knowledge(topic, origin, base, exceptions)``.
 """
@@ -79,6 +89,7 @@ Synchronous = Literal["FULL", "NORMAL"]
 # log is grown to WAL_RESERVE once at opening, then rewound; checkpoints every
 # WAL_CHECKPOINT_PAGES keep it from growing again (each costs one fsync of the database).
 WAL_RESERVE = 2 << 20  # bytes
+SEAL_MARK_MAX = 2**64  # a mark is the next counter to use: 2**64 when all are used
 WAL_CHECKPOINT_PAGES = 400  # of the 4 KiB pages: 1.6 MiB, under WAL_RESERVE
 
 _TABLES = ("meta", "counters", "records", "knowledge")
@@ -133,6 +144,7 @@ class SqliteStorage:
         self._pending: Changes | None = None  # changes of a failed save, written by the next one
         self._run_begun = False  # `begin_run` marked the file in use: `close` unmarks it
         self._conn: sqlite3.Connection | None = None
+        _create_private(self.path)
         with self._errors("opening"):
             conn = sqlite3.connect(self.path, timeout=timeout, isolation_level=None)
         self._conn = conn
@@ -175,7 +187,71 @@ class SqliteStorage:
         conn = self._open_conn()
         with self._errors("claiming the node id"), self._transaction(conn):
             conn.execute("INSERT INTO meta VALUES ('node_id', ?)", (node_id,))
+            # A new node id has used no counter: its mark is born with it (a mark left in a
+            # file whose node id was removed by hand is kept: higher is always safe).
+            conn.execute("INSERT OR IGNORE INTO meta VALUES ('seal_mark', '1')")
         self._node_id = node_id
+
+    def take_new_node_id(self, node_id: str) -> None:
+        """Give the file to a new node id, keeping every record and all knowledge.
+
+        For a store whose nonce mark is lost: its node id must not seal again, so the node
+        continues as `node_id`. The old id's records stay as any other node's; the new id
+        starts with no counters (from 1, in epoch 0) and a fresh nonce mark. Call before
+        `begin_run`.
+        """
+        check_node_id(node_id)
+        if self._run_begun:
+            raise StorageError(f"{self.path}: the node id cannot change during a run")
+        if node_id == self._node_id:
+            raise StorageError(f"{self.path} already belongs to {node_id!r}")
+        conn = self._open_conn()
+        with self._errors("changing the node id"), self._transaction(conn):
+            conn.execute("DELETE FROM counters")
+            conn.executemany(
+                "INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                [("node_id", node_id), ("seal_mark", "1"), ("epoch", 0), ("running", 0)],
+            )
+        self._node_id = node_id
+
+    # -- the nonce mark ------------------------------------------------------------------
+
+    def seal_mark(self) -> int | None:
+        """The first sealing counter the node may still use; None when the file holds none
+        (or an unreadable one) for its node id: which counters that id used is unknown."""
+        conn = self._open_conn()
+        with self._errors("reading the nonce mark"):
+            row = conn.execute("SELECT value FROM meta WHERE name = 'seal_mark'").fetchone()
+        if row is None or self._node_id is None:
+            return None
+        text = row[0]
+        if type(text) is not str or not (text.isascii() and text.isdigit()):
+            return None
+        mark = int(text)
+        return mark if 1 <= mark <= SEAL_MARK_MAX else None
+
+    def reserve_seal_mark(self, mark: int) -> None:
+        """Raise the nonce mark to `mark` (never lowering it), on disk when this returns:
+        the commit is synced whatever `synchronous` says (one fsync per reserved block)."""
+        if type(mark) is not int or not 1 <= mark <= SEAL_MARK_MAX:
+            raise ValueError(f"a nonce mark is in 1..2**64, not {mark!r}")
+        conn = self._open_conn()
+        if self._node_id is None:
+            raise StorageError(f"{self.path}: no node id claimed, so no nonce mark to raise")
+        with self._errors("reserving nonce counters"):
+            conn.execute("PRAGMA synchronous = FULL")
+        try:
+            with self._errors("reserving nonce counters"), self._transaction(conn):
+                current = self.seal_mark() or 0
+                if mark > current:
+                    conn.execute(
+                        "INSERT OR REPLACE INTO meta VALUES ('seal_mark', ?)", (str(mark),)
+                    )
+            with self._errors("reserving nonce counters"):
+                self._checkpoint(conn)
+        finally:
+            with self._errors("reserving nonce counters"):
+                conn.execute(f"PRAGMA synchronous = {self.synchronous}")
 
     # -- loading -------------------------------------------------------------------------
 
@@ -240,6 +316,8 @@ class SqliteStorage:
             conn.execute("PRAGMA synchronous = FULL")
         try:
             epoch = self._mark_running(conn)
+            with self._errors("starting a run"):
+                self._checkpoint(conn)
         finally:
             with self._errors("starting a run"):
                 conn.execute(f"PRAGMA synchronous = {self.synchronous}")
@@ -479,6 +557,14 @@ class SqliteStorage:
             conn.execute("DELETE FROM meta WHERE name = 'wal-reserve'")
         conn.execute("PRAGMA wal_checkpoint(RESTART)")
 
+    @staticmethod
+    def _checkpoint(conn: sqlite3.Connection) -> None:
+        """Copy the write-ahead log into the database file, synced (`_reserve_wal` keeps the
+        log's size). For the commits that must survive a user deleting ``node.db-wal`` after
+        a crash (it looks disposable): the run mark and the nonce mark, once a run and once a
+        block of counters, so a store rolled back that way is still never below them."""
+        conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
+
     def _check_format(self) -> None:
         """Tell a new file from ours; refuse anything else, before changing the file."""
         conn = self._open_conn()
@@ -566,6 +652,23 @@ class SqliteStorage:
         return StorageError(f"{self.path} is corrupt: {what}: {exc}")
 
 
+def _create_private(path: Path) -> None:
+    """Create an empty file at `path` with mode 0600 (SQLite takes an empty file for a new
+    database and gives its WAL the same mode); an existing file is left as it is."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        return
+    except OSError:
+        return  # SQLite's own error names the file and the cause
+    try:
+        os.fchmod(fd, 0o600)  # whatever the umask says
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def _merge(old: Changes, new: Changes) -> Changes:
     """The changes of a failed save followed by newer ones, as one set of changes."""
     topics: dict[str, tuple[Dirty, TopicStore]] = {
@@ -612,14 +715,22 @@ def open_replica(
         timeout=timeout,
     )
     try:
-        origin = origin_of(config.node_id, storage.begin_run())
-        incarnation = storage.next_incarnation() % 2**30
-        replica = Replica(replace(config, incarnation=incarnation, origin=origin))
-        storage.load_into(replica)
+        replica = start_replica(storage, config)
     except BaseException:
         storage.close()
         raise
     return replica, storage
+
+
+def start_replica(storage: SqliteStorage, config: ReplicaConfig) -> Replica:
+    """Begin a run of the open `storage` for `config.node_id` (as `open_replica` does) and
+    return the replica restored from it; the caller closes the storage when done."""
+    storage.claim_node_id(config.node_id)
+    origin = origin_of(config.node_id, storage.begin_run())
+    incarnation = storage.next_incarnation() % 2**30
+    replica = Replica(replace(config, incarnation=incarnation, origin=origin))
+    storage.load_into(replica)
+    return replica
 
 
 def persist(replica: Replica, storage: SqliteStorage) -> bool:
