@@ -7,12 +7,13 @@ A (the target) and B (its teammate), started as `python -m wmds run` processes.
 
 Method (also stated in the "method" key of the output):
 
-- watch: one PUT of a 3 MiB bytes value with no watch open (``put_ms_without_watches``);
-  then 100 connections ask A for a watch stream and never read it (4 KiB receive buffer; A
-  serves 64 and answers 429 to the rest), then the same PUT again. Figures: A's RSS 2 s
-  after that put minus its RSS before the first put (``watch_rss_growth_mb``), and the PUT's
-  duration as its client sees it (``watch_put_ms``, JSON encoding and sending the 4 MiB of
-  base64 included; twice more: ``watch_put_ms_again``).
+- watch: one PUT of a 3 MiB bytes value, A's first (``first_big_put_ms``: SQLite grows its
+  WAL for it), then the same with no watch open (``put_ms_without_watches``); then 100
+  connections ask A for a watch stream and never read it (4 KiB receive buffer; A serves 64
+  and answers 429 to the rest), then the same PUT again. Figures: A's RSS 2 s after that put
+  minus its RSS before the first put (``watch_rss_growth_mb``), and the PUT's duration from
+  sending its body (4 MiB of JSON, encoded once beforehand: the client's own JSON encoding is
+  not the node's cost) to the answer (``watch_put_ms``; twice more: ``watch_put_ms_again``).
 - slowloris: 1,100 connections to A that send part of a request line and never finish it,
   then a GET of ``/api/v1/topics`` with the token: its duration (``slowloris_get_s``); A's CPU
   while the connections are held.
@@ -200,19 +201,28 @@ def unread_watch(url: str, token_headers: dict[str, str]) -> tuple[socket.socket
     return sock, status
 
 
-def timed_put(node: WmdsNode, key: str, value: dict[str, Any]) -> float:
-    """One PUT as its client sees it (JSON encoding and transfer included), in ms."""
+def timed_put(node: WmdsNode, key: str, body: bytes) -> float:
+    """One PUT of a JSON `body` encoded beforehand, from sending it to the answer, in ms."""
+    headers = {"Content-Type": "application/json"}
     started = time.perf_counter()
-    node.http.put(f"{API}/topics/bench/items/{key}", json=value).raise_for_status()
+    url = f"{API}/topics/bench/items/{key}"
+    node.http.put(url, content=body, headers=headers).raise_for_status()
     return round((time.perf_counter() - started) * 1000, 1)
+
+
+def big_body() -> bytes:
+    """A 3 MiB bytes value as the JSON of a PUT (4 MiB of base64)."""
+    value = {"jpeg": {"$bytes": base64.b64encode(os.urandom(3 * MiB)).decode()}}
+    return json.dumps(value).encode()
 
 
 def probe_watch(a: WmdsNode) -> dict[str, Any]:
     a.http.put(f"{API}/topics/bench/items/warm", json={"v": 0}).raise_for_status()
     time.sleep(0.5)
     rss_before = a.rss_mb()
-    value = {"jpeg": {"$bytes": base64.b64encode(os.urandom(3 * MiB)).decode()}}
-    alone = timed_put(a, "alone", value)  # the same put with no watch open, first
+    value = big_body()
+    first = timed_put(a, "first", value)
+    alone = timed_put(a, "alone", value)  # the same put with no watch open
     streams: list[socket.socket] = []
     statuses: list[int] = []
     try:
@@ -222,7 +232,7 @@ def probe_watch(a: WmdsNode) -> dict[str, Any]:
             statuses.append(status)
         a.http.put(f"{API}/topics/bench/items/warm", json={"v": 1}).raise_for_status()
         time.sleep(0.5)
-        value = {"jpeg": {"$bytes": base64.b64encode(os.urandom(3 * MiB)).decode()}}
+        value = big_body()
         put_ms = timed_put(a, "big", value)
         time.sleep(2.0)
         rss_after = a.rss_mb()
@@ -236,6 +246,7 @@ def probe_watch(a: WmdsNode) -> dict[str, Any]:
         "watch_put_ms": put_ms,
         "watch_put_ms_again": more,
         "put_ms_without_watches": alone,
+        "first_big_put_ms": first,
         "watch_streams_served": statuses.count(200),
         "watch_streams_refused_429": statuses.count(429),
         "watch_rss_mb": [round(rss_before, 1), round(rss_after, 1)],

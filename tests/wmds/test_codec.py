@@ -30,6 +30,8 @@ from wmds.core.codec import (
     VERSION,
     decode,
     encode,
+    encode_fragment,
+    encode_fragments,
     encode_records,
     packb,
     peek_type,
@@ -517,3 +519,20 @@ def test_nack_naming_an_impossible_fragment_index_is_invalid():
     with pytest.raises(DecodeError) as info:
         decode(data, BIG)
     assert info.value.reason == "invalid"
+
+
+@fewer_examples()
+@given(st.binary(min_size=1, max_size=3000), st.integers(1, 700), node_ids, uints)
+def test_encode_fragments_is_encode_fragment_of_each_piece(data, chunk_size, sender, msg_id):
+    out = encode_fragments(sender, msg_id, data, chunk_size)
+    total = -(-len(data) // chunk_size)
+    assert len(out) == total
+    for index, datagram in enumerate(out):
+        chunk = data[index * chunk_size : (index + 1) * chunk_size]
+        assert datagram == encode_fragment(Fragment(sender, msg_id, index, total, chunk))
+    big = bytes(range(256)) * 300  # chunks of 16 bits and 32 bits of length; indices to 255
+    for size in (70000, 300, 100):
+        pieces = encode_fragments("s", 1, big, size)
+        for index in (0, len(pieces) - 1):
+            chunk = big[index * size : (index + 1) * size]
+            assert pieces[index] == encode_fragment(Fragment("s", 1, index, len(pieces), chunk))

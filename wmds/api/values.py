@@ -67,6 +67,7 @@ def _decode_bytes(item: dict[str, Any], path: str) -> bytes:
     if not isinstance(text, str):
         raise ValidationError(f'{path}."$bytes" must be a base64 string, got {type(text).__name__}')
     try:
-        return base64.b64decode(text.encode("ascii"), validate=True)
+        # strict_mode checks as b64decode(validate=True) does, without its regex pass
+        return binascii.a2b_base64(text.encode("ascii"), strict_mode=True)
     except (UnicodeEncodeError, binascii.Error, ValueError) as exc:
         raise ValidationError(f'{path}."$bytes" is not valid base64 ({exc})') from None

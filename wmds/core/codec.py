@@ -148,6 +148,36 @@ def encode_end(end: End) -> bytes:
     )
 
 
+def encode_fragments(sender: str, msg_id: int, data: bytes, chunk_size: int) -> list[bytes]:
+    """The Fragment datagrams of `data` cut in `chunk_size` pieces: byte for byte what
+    `encode_fragment` makes of each, with the parts they share packed once (a 3 MiB
+    snapshot is thousands of fragments)."""
+    total = -(-len(data) // chunk_size)
+    head = b"\x97" + packb(VERSION) + packb(T_FRAGMENT) + packb(sender) + packb(msg_id)
+    total_part = packb(total)
+    out = []
+    for index in range(total):
+        chunk = data[index * chunk_size : (index + 1) * chunk_size]
+        size = len(chunk)
+        if size < 0x100:
+            bin_head = b"\xc4" + size.to_bytes(1, "big")
+        elif size < 0x10000:
+            bin_head = b"\xc5" + size.to_bytes(2, "big")
+        else:
+            bin_head = b"\xc6" + size.to_bytes(4, "big")
+        out.append(b"".join((head, _small_uint(index), total_part, bin_head, chunk)))
+    return out
+
+
+def _small_uint(value: int) -> bytes:
+    """`packb(value)` for 0 <= value < 2**16, without a msgpack call."""
+    if value < 0x80:
+        return bytes((value,))
+    if value < 0x100:
+        return bytes((0xCC, value))
+    return b"\xcd" + value.to_bytes(2, "big")
+
+
 def encode_fragment(fragment: Fragment) -> bytes:
     return packb(
         [

@@ -14,7 +14,7 @@ from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from itertools import islice
 
-from wmds.core.codec import encode_fragment, packb
+from wmds.core.codec import encode_fragments, packb
 from wmds.core.messages import Fragment, Nack
 
 NACK_MAX_INDICES = 128  # missing indices named by one Nack (fits one datagram as runs)
@@ -44,18 +44,7 @@ class Fragmenter:
         if total > MAX_FRAGMENTS:
             raise ValueError(f"message of {len(data)} bytes needs more than {MAX_FRAGMENTS} parts")
         msg_id, self._next_id = self._next_id, self._next_id + 1
-        datagrams = [
-            encode_fragment(
-                Fragment(
-                    self._sender,
-                    msg_id,
-                    index,
-                    total,
-                    data[index * self.chunk_size : (index + 1) * self.chunk_size],
-                )
-            )
-            for index in range(total)
-        ]
+        datagrams = encode_fragments(self._sender, msg_id, data, self.chunk_size)
         size = sum(len(d) for d in datagrams)
         self._cache[msg_id] = (datagrams, now + self._ttl, size, level)
         self._cache_bytes += size

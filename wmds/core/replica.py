@@ -682,10 +682,9 @@ class Replica:
             pieces = [data]
         else:
             pieces = self._fragmenter.split(data, now, level)
-        for piece in pieces:
-            self._bulk.push(level, Queued(piece, dest, answer))
-            if answer is not None:
-                self._answers[answer] += 1
+        self._bulk.push_many(level, [Queued(piece, dest, answer) for piece in pieces])
+        if answer is not None:
+            self._answers[answer] += len(pieces)
 
     # -- stores --------------------------------------------------------------------------
 

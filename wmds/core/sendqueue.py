@@ -32,6 +32,11 @@ class PacedQueue:
         self._levels[level].append(item)
         self._bytes[level] += len(item.data)
 
+    def push_many(self, level: int, items: list[Queued]) -> None:
+        level = min(max(level, 0), LEVELS - 1)
+        self._levels[level].extend(items)
+        self._bytes[level] += sum(len(item.data) for item in items)
+
     def peek(self) -> Queued | None:
         for queue in self._levels:
             if queue:
