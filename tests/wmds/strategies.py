@@ -150,7 +150,10 @@ def records(draw, topic: str = TOPIC, origins=None) -> Record:
     beyond = [d for d in beyond if d.node != origin or d.counter < counter]
     value = draw(st.none() | flat_values | values)
     key = draw(small_keys | keys)
-    return Record(topic, key, value, Dot(origin, counter), VersionVector(context, beyond))
+    signature = draw(st.none() | st.binary(min_size=64, max_size=64))
+    return Record(
+        topic, key, value, Dot(origin, counter), VersionVector(context, beyond), signature
+    )
 
 
 def record_lists(topic: str = TOPIC, max_size: int = 10):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import msgpack
 import pytest
 from hypothesis import given
@@ -35,6 +37,7 @@ from wmds.core.codec import (
     encode_records,
     packb,
     peek_type,
+    signing_bytes,
     value_size,
 )
 from wmds.core.dot import Dot
@@ -218,6 +221,40 @@ def test_a_context_without_dots_beyond_encodes_as_a_plain_map():
     (data,) = encode_records("s", TOPIC, 0, 0, [beyond], 1200)
     assert packb([{"b": 3}, {"b": [7, 7]}]) in data
     assert decode(data, BIG).records == (beyond,)
+
+
+def test_signed_and_unsigned_records_travel_in_runs_of_their_own():
+    signed = Record(TOPIC, "/s", {"x": 1}, Dot("a", 2), VersionVector({"a": 1}), b"\x01" * 64)
+    plain = rec("a", 3, "/p", {"y": 2}, {"a": 2})
+    (data,) = encode_records("s", TOPIC, 0, 0, [signed, plain], 1200)
+    message = decode(data, BIG)
+    assert message.records == (signed, plain)
+    runs = msgpack.unpackb(data, raw=False)[6]
+    assert [len(run) for run in runs] == [3, 2] and runs[0][2] == 5
+    # The signature costs its 64 bytes and a bin header (2), the run its stride (1).
+    (unsigned,) = encode_records("s", TOPIC, 0, 0, [replace(signed, signature=None)], 1200)
+    (alone,) = encode_records("s", TOPIC, 0, 0, [signed], 1200)
+    assert len(alone) - len(unsigned) == 64 + 2 + 1
+
+
+def test_signing_bytes_cover_every_field_and_are_canonical():
+    base = Record(TOPIC, "/k", {"x": 1}, Dot("a", 2), VersionVector({"b": 1, "c": 3}))
+    payload = signing_bytes(base)
+    assert payload.startswith(b"wmds-record-v1\0")
+    variants = [
+        replace(base, topic="other"),
+        replace(base, key="/j"),
+        replace(base, value={"x": 2}),
+        replace(base, value=None),
+        replace(base, dot=Dot("a", 3)),
+        replace(base, dot=Dot("z", 2)),
+        replace(base, context=VersionVector({"b": 1})),
+        replace(base, context=VersionVector({"b": 1, "c": 3}, [Dot("d", 5)])),
+    ]
+    assert all(signing_bytes(v) != payload for v in variants)
+    same = Record(TOPIC, "/k", {"x": 1}, Dot("a", 2), VersionVector({"c": 3, "b": 1}))
+    assert signing_bytes(same) == payload  # the order of a context's entries does not matter
+    assert signing_bytes(replace(base, signature=b"\x00" * 64)) == payload
 
 
 def test_empty_knowledge_round_trip():
@@ -449,6 +486,11 @@ def _knowledge_runs(*entries):
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [None, {}]]]]],
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [None]]]]],
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, [None, {"c": [1, 9999]}]]]]],
+        # Signed runs: [origin, items, 5], the fifth item of a record its 64-byte signature.
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, None, b"s" * 64], 4]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, None, b"s" * 63], 5]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, None, "s" * 64], 5]]],
+        [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1, None], 5]]],
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", []]]],  # empty run
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 1]]]],  # short record
         [VERSION, T_RECORDS, "a", "t", 0, 0, [["b", ["/k", {}, 2**63 - 1, None] * 2]]],

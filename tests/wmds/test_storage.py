@@ -439,8 +439,37 @@ def test_newer_schema_is_refused(tmp_path: Path) -> None:
     conn.execute("UPDATE meta SET value = ? WHERE name = 'schema'", (SCHEMA_VERSION + 1,))
     conn.commit()
     conn.close()
-    with pytest.raises(StorageError, match=r"a\.db has schema version 2, written by a newer"):
+    newer = SCHEMA_VERSION + 1
+    with pytest.raises(
+        StorageError, match=rf"a\.db has schema version {newer}, written by a newer"
+    ):
         SqliteStorage(path)
+
+
+def test_a_store_of_schema_1_is_upgraded_and_keeps_its_records(tmp_path: Path) -> None:
+    """Schema 1 had no signature column: opening adds it (NULL: unsigned records)."""
+    path = tmp_path / "a.db"
+    replica, storage = open_replica(path, config("a"))
+    record = replica.put("objects", "/k", {"v": 1}, 0)
+    persist(replica, storage)
+    storage.close()
+    conn = sqlite3.connect(path)
+    conn.execute(
+        "CREATE TABLE old AS SELECT topic, origin, counter, key, value, context FROM records"
+    )
+    conn.execute("DROP TABLE records")
+    conn.execute("ALTER TABLE old RENAME TO records")
+    conn.execute("UPDATE meta SET value = 1 WHERE name = 'schema'")
+    conn.commit()
+    conn.close()
+    replica, storage = open_replica(path, config("a"))
+    assert replica.get("objects", "/k").versions == (record,)  # type: ignore[union-attr]
+    signed = replica.put("objects", "/s", {"v": 2}, 0)
+    persist(replica, storage)
+    storage.close()
+    assert rows(path, "SELECT value FROM meta WHERE name = 'schema'") == [(SCHEMA_VERSION,)]
+    assert rows(path, "SELECT count(*) FROM records WHERE signature IS NULL") == [(2,)]
+    assert signed.signature is None
 
 
 def test_corrupt_pages_are_a_storage_error(tmp_path: Path) -> None:

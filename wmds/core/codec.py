@@ -29,7 +29,7 @@ from wmds.core.messages import (
     Request,
     TopicDigest,
 )
-from wmds.core.record import Record
+from wmds.core.record import SIGNATURE_SIZE, Record
 from wmds.core.vclock import VersionVector
 
 VERSION = 1
@@ -55,6 +55,7 @@ TYPE_NAMES = {
 }
 
 MAX_COUNTER = 2**63 - 1
+SIGNED_STRIDE = 5  # elements of one record in a signed run (the fifth: its signature)
 TEXT_MAX = 64  # name, role, JAUS id, host
 CONTEXT_MAX = 4096  # origins in one record's context
 CONTEXT_DOTS_MAX = 4096  # dots beyond the counters in one record's context
@@ -219,6 +220,28 @@ def _context_item(context: VersionVector, origin: str) -> object:
     return [counters, {node: to_runs(counters_) for node, counters_ in beyond.items()}]
 
 
+SIGNING_DOMAIN = b"wmds-record-v1\0"
+
+
+def signing_bytes(record: Record) -> bytes:
+    """What a record's writer signs: its topic, key, value, dot and context, in one canonical
+    encoding (origins in full, counters and dots beyond sorted), after a domain prefix."""
+    context = record.context
+    counters = sorted(context.counters().items())
+    beyond = sorted(context.dots)
+    return SIGNING_DOMAIN + packb(
+        [
+            record.topic,
+            record.key,
+            record.value,
+            record.dot.node,
+            record.dot.counter,
+            [list(item) for item in counters],
+            [list(dot) for dot in beyond],
+        ]
+    )
+
+
 def encode_records(
     sender: str,
     topic: str,
@@ -238,7 +261,7 @@ def encode_records(
     prefix_parts = [packb(VERSION), packb(T_RECORDS), packb(sender), packb(topic), packb(req_id)]
     fixed = _ARRAY_HEADER_MAX + sum(len(p) for p in prefix_parts) + 9 + _ARRAY_HEADER_MAX
     messages: list[bytes] = []
-    runs: list[tuple[str, list[bytes]]] = []
+    runs: list[tuple[tuple[str, bool], list[bytes]]] = []  # (origin, signed), items
     size = fixed
     last_counter = 0
 
@@ -251,23 +274,27 @@ def encode_records(
             body += part
         body += packb(seq + len(messages))
         body += _array_header(len(runs))
-        for origin, items in runs:
-            body += _array_header(2)
+        for (origin, signed), items in runs:
+            body += _array_header(3 if signed else 2)
             body += packb(origin)
             body += _array_header(len(items))
             for item in items:
                 body += item
+            if signed:
+                body += packb(SIGNED_STRIDE)
         messages.append(bytes(body))
         runs = []
         size = fixed
 
     for record in ordered:
         origin = record.dot.node
-        new_run = not runs or runs[-1][0] != origin
+        run = (origin, record.signature is not None)
+        new_run = not runs or runs[-1][0] != run
         delta = record.dot.counter if new_run else record.dot.counter - last_counter
         items = _record_items(record, delta, origin)
-        # A new run adds a 2-array header, the origin and an items-array header.
-        run_cost = len(packb(origin)) + 2 * _ARRAY_HEADER_MAX
+        # A new run adds a 2- or 3-array header, the origin, an items-array header and the
+        # stride of a signed run.
+        run_cost = len(packb(origin)) + 2 * _ARRAY_HEADER_MAX + 1
         cost = sum(len(i) for i in items) + (run_cost if new_run else 0)
         if runs and size + cost > max_size:
             flush()
@@ -275,7 +302,7 @@ def encode_records(
             items = _record_items(record, record.dot.counter, origin)
             cost = sum(len(i) for i in items) + run_cost
         if new_run:
-            runs.append((origin, []))
+            runs.append((run, []))
         runs[-1][1].extend(items)
         size += cost
         last_counter = record.dot.counter
@@ -284,13 +311,17 @@ def encode_records(
 
 
 def _record_items(record: Record, delta: int, origin: str) -> list[bytes]:
-    """The four encoded elements of one record in a run: key, value, counter delta, context."""
-    return [
+    """The encoded elements of one record in a run: key, value, counter delta, context, and
+    in a signed run the signature."""
+    items = [
         packb(record.key),
         packb(record.value),
         packb(delta),
         packb(_context_item(record.context, origin)),
     ]
+    if record.signature is not None:
+        items.append(packb(record.signature))
+    return items
 
 
 def encode(message: Message, max_size: int = 1 << 30) -> bytes:
@@ -514,12 +545,15 @@ def _decode_records(sender: str, obj: list[Any]) -> Records:
     _expect(isinstance(runs, list), "runs")
     records: list[Record] = []
     for run in runs:
-        _expect(isinstance(run, list) and len(run) == 2, "run")
+        _expect(isinstance(run, list) and len(run) in (2, 3), "run")
+        signed = len(run) == 3
+        _expect(not signed or run[2] == SIGNED_STRIDE, "run stride")
+        stride = SIGNED_STRIDE if signed else 4
         origin = check_origin(run[0])
         items = run[1]
-        _expect(isinstance(items, list) and len(items) % 4 == 0 and items, "run items")
+        _expect(isinstance(items, list) and len(items) % stride == 0 and items, "run items")
         counter = 0
-        for i in range(0, len(items), 4):
+        for i in range(0, len(items), stride):
             key = check_key(items[i])
             value = items[i + 1]
             if value is not None:
@@ -530,7 +564,13 @@ def _decode_records(sender: str, obj: list[Any]) -> Records:
             _expect(counter <= MAX_COUNTER, "counter")
             context = _context(items[i + 3], origin)
             _expect(context.max_counter(origin) < counter, "context of own origin")
-            records.append(Record(topic, key, value, Dot(origin, counter), context))
+            signature = None
+            if signed:
+                signature = items[i + 4]
+                _expect(
+                    isinstance(signature, bytes) and len(signature) == SIGNATURE_SIZE, "signature"
+                )
+            records.append(Record(topic, key, value, Dot(origin, counter), context, signature))
     return Records(sender, topic, req_id, seq, tuple(records))
 
 

@@ -9,6 +9,7 @@ from wmds.core.codec import TEXT_MAX
 from wmds.core.errors import ValidationError
 from wmds.core.ids import check_node_id, check_origin, check_topic
 from wmds.core.messages import Address
+from wmds.core.policy import RecordPolicy, Signer
 from wmds.core.sendqueue import LEVELS
 
 MiB = 1024 * 1024
@@ -95,6 +96,10 @@ class ReplicaConfig:
     # How many times this node's data has been opened before (the storage layer counts):
     # message and request ids start from it, so a restarted node never repeats its old ids.
     incarnation: int = 0
+    # The verdict on every record received, and the signer of local writes
+    # (`wmds.core.policy`); None: every well-formed record is accepted, writes are unsigned.
+    policy: RecordPolicy | None = field(default=None, compare=False)
+    signer: Signer | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         check_node_id(self.node_id)

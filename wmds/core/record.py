@@ -19,13 +19,21 @@ from wmds.core.vclock import VersionVector
 Rank = tuple[int, str, int]
 
 
+SIGNATURE_SIZE = 64  # bytes of an Ed25519 signature
+
+
 @dataclass(frozen=True, slots=True)
 class Record:
+    """`signature`, when set, is the writer's over `wmds.core.codec.signing_bytes` of the
+    record (its topic, key, value, dot and context): checked by the policy a node runs with
+    (`wmds.core.policy`), carried unchanged by every node that relays the record."""
+
     topic: str
     key: str
     value: Value | None
     dot: Dot
     context: VersionVector
+    signature: bytes | None = None
 
     @property
     def tombstone(self) -> bool:

@@ -25,6 +25,7 @@ from wmds.core.codec import (
     encode_request,
     packb,
     peek_type,
+    signing_bytes,
     value_size,
 )
 from wmds.core.config import (
@@ -61,6 +62,7 @@ from wmds.core.messages import (
 )
 from wmds.core.pacing import TokenBucket
 from wmds.core.peers import PeerInfo, PeerTable
+from wmds.core.policy import HeldRecords, RecordPolicy, Verdict
 from wmds.core.record import Entry, Record
 from wmds.core.sendqueue import PacedQueue, Queued
 from wmds.core.store import Dirty, TopicStore
@@ -81,6 +83,11 @@ class ReplicaStats:
     dropped: Counter[str] = field(default_factory=Counter)  # bad input, by reason
     ignored: Counter[str] = field(default_factory=Counter)  # valid but not for us
     refused: Counter[str] = field(default_factory=Counter)  # requests not answered
+    # Records the policy refused, by reason, and by (peer they came from, reason); records
+    # held for their writer's certificate, by reason.
+    rejected: Counter[str] = field(default_factory=Counter)
+    rejected_from: Counter[tuple[str, str]] = field(default_factory=Counter)
+    held: Counter[str] = field(default_factory=Counter)
 
 
 @dataclass
@@ -125,6 +132,7 @@ class Replica:
             self._stores[topic] = self._new_store(topic)
         self._remote_topics: set[str] = set()  # held because the network named them
         self._dropped_topics: set[str] = set()
+        self._held = HeldRecords()  # waiting for their writer's certificate (`policy`)
         self._peers = PeerTable(config.peer_timeout_beacons)
         self._events: deque[Event] = deque()
         self._urgent: deque[tuple[bytes, Address | None]] = deque()
@@ -256,6 +264,7 @@ class Replica:
         """Stop storing and relaying `topic`; its local data is dropped."""
         store = self._stores.pop(topic, None)
         self._remote_topics.discard(topic)
+        self._held.drop_topic(topic)
         if store is not None:
             self.set_counter_floor(topic, store.counter)
             self._dropped_topics.add(topic)
@@ -292,6 +301,9 @@ class Replica:
         store = self._new_store(topic)
         store.load(records, knowledge, max(counter, store.counter))
         self._stores[topic] = store
+        if self.config.policy is not None:  # what was accepted before teaches it again
+            for record in records:
+                self.config.policy.learn(record)
         # When subscribing to all, a topic not configured was most likely seen on the network.
         config = self.config
         if config.subscribe_all and topic not in config.topics | config.reserved_topics:
@@ -450,11 +462,18 @@ class Replica:
             return
         self._peers.heard(message.sender, now)
         changed: dict[str, None] = {}
+        learned = False
+        policy = self.config.policy
         for record in message.records:
+            if policy is not None and not self._admitted(record, message.sender, policy):
+                continue
             if store.apply(record):
                 changed[record.key] = None
+                learned = (policy is not None and policy.learn(record)) or learned
         for key in changed:
             self._events.append(KeyChanged(message.topic, key, store.get(key), False))
+        if learned:
+            self._judge_held()
         if message.req_id == 0:
             origins = {record.dot.node for record in message.records}
             if any(store.knowledge.has_gaps(origin) for origin in origins):
@@ -468,6 +487,43 @@ class Replica:
             pending.records += len(message.records)
             pending.deadline = now + self.config.request_timeout
             self._check_answer(message.topic)
+
+    def _admitted(self, record: Record, sender: str, policy: RecordPolicy) -> bool:
+        """True when `policy` accepts `record`; a record held or rejected is counted (by
+        reason, and by the peer it came from) and goes no further: its dot is not learned."""
+        judgement = policy.judge(record)
+        if judgement.verdict is Verdict.ACCEPT:
+            return True
+        if judgement.verdict is Verdict.HOLD:
+            if not self._held.holds(record.topic, record.dot):
+                self.stats.held[judgement.reason or "held"] += 1
+            self._held.add(record, len(packb(record.value)))
+            return False
+        self.stats.rejected[judgement.reason or "rejected"] += 1
+        self.stats.rejected_from[(sender, judgement.reason or "rejected")] += 1
+        return False
+
+    def _judge_held(self) -> None:
+        """Judge the held records again (the policy learned a certificate or more)."""
+        policy = self.config.policy
+        assert policy is not None
+        again = True
+        while again:  # a record accepted now may itself teach the policy (a certificate)
+            again = False
+            for record in self._held.take():
+                store = self._stores.get(record.topic)
+                if store is None:
+                    continue
+                judgement = policy.judge(record)
+                if judgement.verdict is Verdict.HOLD:
+                    self._held.add(record, len(packb(record.value)))
+                elif judgement.verdict is Verdict.REJECT:
+                    self.stats.rejected[judgement.reason or "rejected"] += 1
+                elif store.apply(record):
+                    self._events.append(
+                        KeyChanged(record.topic, record.key, store.get(record.key), False)
+                    )
+                    again = policy.learn(record) or again
 
     def _on_request(self, request: Request, addr: Address, now: float) -> None:
         store = self._stores.get(request.topic)
@@ -543,7 +599,10 @@ class Replica:
         if end is None or any(seq not in pending.received for seq in range(end.batches)):
             return
         del self._outstanding[topic]
-        self._stores[topic].merge_knowledge(end.knowledge)
+        # A record held for its writer's certificate must not become known without being
+        # held in the store: then the next catch-up brings it again.
+        if not any(end.knowledge.contains(dot) for dot in self._held.dots(topic)):
+            self._stores[topic].merge_knowledge(end.knowledge)
         self._events.append(SyncFinished(topic, pending.peer, pending.records, True))
 
     def _on_fragment(self, fragment: Fragment, addr: Address, now: float) -> None:
@@ -575,6 +634,9 @@ class Replica:
     # -- sending -------------------------------------------------------------------------
 
     def _written(self, record: Record, now: float) -> None:
+        policy = self.config.policy
+        if policy is not None and policy.learn(record):
+            self._judge_held()
         entry = self.get(record.topic, record.key)
         self._events.append(KeyChanged(record.topic, record.key, entry, True))
         self._pending_writes.setdefault(record.topic, []).append(record)
@@ -696,9 +758,14 @@ class Replica:
             winner_only=topic in self.config.winner_only,
             max_value_bytes=self.config.max_value_bytes,
             value_size=value_size,
+            sign=self._sign if self.config.signer is not None else None,
         )
         store.raise_counter(self._counter_floor.get(topic, 0))
         return store
+
+    def _sign(self, record: Record) -> bytes:
+        assert self.config.signer is not None
+        return self.config.signer(signing_bytes(record))
 
     def _store_for(self, topic: str) -> TopicStore | None:
         """The store for a topic seen on the network (created when subscribing to all, if

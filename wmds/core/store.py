@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import bisect
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from wmds.core.dot import Dot
 from wmds.core.errors import ContextError
@@ -54,6 +54,7 @@ class TopicStore:
         winner_only: bool = False,
         max_value_bytes: int = 4 * 1024 * 1024,
         value_size: Callable[[Value], int] | None = None,
+        sign: Callable[[Record], bytes] | None = None,
     ) -> None:
         self.topic = check_topic(topic)
         self.node_id = node_id
@@ -65,6 +66,7 @@ class TopicStore:
         self.knowledge = Knowledge()
         self.counter = 0  # the last counter this node used in this topic
         self._value_size = value_size
+        self._sign = sign  # a local write's signature (see `wmds.core.policy`)
         self._versions: dict[str, list[Record]] = {}
         self._sorted_keys: list[str] = []
         self._by_dot: dict[Dot, Record] = {}
@@ -143,6 +145,8 @@ class TopicStore:
         self.counter += 1
         self._dirty.counter = True
         record = Record(self.topic, key, value, Dot(self.origin, self.counter), context)
+        if self._sign is not None:
+            record = replace(record, signature=self._sign(record))
         self.knowledge.add(record.dot)
         self._dirty.knowledge = True
         self._merge(record, held)

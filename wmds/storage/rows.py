@@ -19,11 +19,11 @@ from wmds.core.dot import Dot
 from wmds.core.errors import ValidationError
 from wmds.core.ids import check_key, check_origin
 from wmds.core.knowledge import Knowledge
-from wmds.core.record import Record
+from wmds.core.record import SIGNATURE_SIZE, Record
 from wmds.core.vclock import VersionVector
 
-# (topic, origin, counter, key, value or NULL for a tombstone, context)
-RecordRow = tuple[str, str, int, str, bytes | None, bytes]
+# (topic, origin, counter, key, value or NULL for a tombstone, context, signature or NULL)
+RecordRow = tuple[str, str, int, str, bytes | None, bytes, bytes | None]
 # per origin: (base, exceptions as packed runs or NULL)
 KnowledgeRow = tuple[int, bytes | None]
 
@@ -41,6 +41,7 @@ def record_row(record: Record) -> RecordRow:
         record.key,
         value,
         packb(_context_blob(record.context)),
+        record.signature,
     )
 
 
@@ -53,8 +54,9 @@ def _context_blob(context: VersionVector) -> object:
 
 
 def record_from_row(
-    topic: str, origin: object, counter: object, key: object, value: object, context: object
-) -> Record:
+    topic: str, origin: object, counter: object, key: object, value: object, context: object,
+    signature: object = None,
+) -> Record:  # fmt: skip
     try:
         origin_ = check_origin(origin)
         key_ = check_key(key)
@@ -72,7 +74,11 @@ def record_from_row(
     context_ = _context(_unpack(context, "context"))
     if context_.max_counter(origin_) >= counter_:
         raise RowError("context covers the record's own dot")
-    return Record(topic, key_, decoded_value, Dot(origin_, counter_), context_)
+    if signature is not None and not (
+        isinstance(signature, bytes) and len(signature) == SIGNATURE_SIZE
+    ):
+        raise RowError(f"signature is not {SIGNATURE_SIZE} bytes")
+    return Record(topic, key_, decoded_value, Dot(origin_, counter_), context_, signature)
 
 
 def _context(raw: object) -> VersionVector:

@@ -77,7 +77,7 @@ from wmds.storage.rows import (
     record_row,
 )
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: records carry their writer's signature (NULL for unsigned ones)
 FORMAT = "wmds"
 APPLICATION_ID = 0x574D4453  # "WMDS", in the SQLite header: `file` and tools can tell it is ours
 
@@ -98,14 +98,16 @@ _SCHEMA = (
     "CREATE TABLE counters (topic TEXT PRIMARY KEY, counter INTEGER NOT NULL)",
     "CREATE TABLE records ("
     " topic TEXT NOT NULL, origin TEXT NOT NULL, counter INTEGER NOT NULL, key TEXT NOT NULL,"
-    " value BLOB, context BLOB NOT NULL, PRIMARY KEY (topic, origin, counter))",
+    " value BLOB, context BLOB NOT NULL, signature BLOB, PRIMARY KEY (topic, origin, counter))",
     "CREATE INDEX records_by_key ON records (topic, key)",
     "CREATE TABLE knowledge ("
     " topic TEXT NOT NULL, origin TEXT NOT NULL, base INTEGER NOT NULL, exceptions BLOB,"
     " PRIMARY KEY (topic, origin))",
 )
 
-_INSERT_RECORD = "INSERT OR REPLACE INTO records VALUES (?, ?, ?, ?, ?, ?)"
+_INSERT_RECORD = "INSERT OR REPLACE INTO records VALUES (?, ?, ?, ?, ?, ?, ?)"
+# Schema upgrades, applied in order to a store of an older schema (one transaction).
+_MIGRATIONS = {1: ("ALTER TABLE records ADD COLUMN signature BLOB",)}
 _DELETE_RECORD = "DELETE FROM records WHERE topic = ? AND origin = ? AND counter = ?"
 _UPSERT_KNOWLEDGE = "INSERT OR REPLACE INTO knowledge VALUES (?, ?, ?, ?)"
 _DELETE_KNOWLEDGE = "DELETE FROM knowledge WHERE topic = ? AND origin = ?"
@@ -144,6 +146,7 @@ class SqliteStorage:
         self._pending: Changes | None = None  # changes of a failed save, written by the next one
         self._run_begun = False  # `begin_run` marked the file in use: `close` unmarks it
         self._conn: sqlite3.Connection | None = None
+        self._schema = SCHEMA_VERSION  # of the file, once `_check_format` has read it
         _create_private(self.path)
         with self._errors("opening"):
             conn = sqlite3.connect(self.path, timeout=timeout, isolation_level=None)
@@ -365,7 +368,8 @@ class SqliteStorage:
         with self._errors(f"loading topic {topic!r}"), self._transaction(conn, "BEGIN"):
             records = []
             for rowid, *row in conn.execute(
-                "SELECT rowid, origin, counter, key, value, context FROM records WHERE topic = ?",
+                "SELECT rowid, origin, counter, key, value, context, signature FROM records"
+                " WHERE topic = ?",
                 (topic,),
             ):
                 try:
@@ -590,6 +594,7 @@ class SqliteStorage:
             )
         if schema < 1:
             raise StorageError(f"{self.path} has an unknown schema version {schema}")
+        self._schema = schema
         missing = [table for table in _TABLES if table not in tables]
         if missing:
             raise StorageError(f"{self.path} is corrupt: table(s) {', '.join(missing)} missing")
@@ -604,7 +609,16 @@ class SqliteStorage:
         conn = self._open_conn()
         with self._transaction(conn):
             if conn.execute("SELECT count(*) FROM sqlite_master WHERE type='table'").fetchone()[0]:
-                return  # ours, checked by `_check_format`
+                # Ours, checked by `_check_format`: brought up to this schema.
+                for version in range(self._schema, SCHEMA_VERSION):
+                    for statement in _MIGRATIONS[version]:
+                        conn.execute(statement)
+                if self._schema < SCHEMA_VERSION:
+                    conn.execute(
+                        "UPDATE meta SET value = ? WHERE name = 'schema'", (SCHEMA_VERSION,)
+                    )
+                    self._schema = SCHEMA_VERSION
+                return
             for statement in _SCHEMA:
                 conn.execute(statement)
             conn.executemany(
