@@ -1,5 +1,5 @@
 """The `wmds` command: `wmds run` (a headless node serving the REST API), the REST clients
-`put`, `get`, `keys`, `rm`, `watch` and `status`, and `keygen`.
+`put`, `get`, `keys`, `rm`, `watch` and `status`, `keygen`, and `team` (`wmds.team_cli`).
 
 It owns argument parsing and checking (bad arguments: one line on stderr, exit 2; the node
 options themselves are `wmds.node_options`, shared with `wm-robot` and `wm-console`), the
@@ -56,7 +56,7 @@ DEFAULT_REST = "127.0.0.1:47080"
 CLIENT_TIMEOUT = 10.0  # s for one request of a client command
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
-COMMANDS = ("run", "put", "get", "keys", "rm", "watch", "status", "keygen")
+COMMANDS = ("run", "put", "get", "keys", "rm", "watch", "status", "keygen", "team")
 
 DESCRIPTION = """\
 WMDS: the peer-to-peer world model data store of a human-robot team.
@@ -253,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     keygen.add_argument("file", metavar="FILE")
     keygen.add_argument("--force", action="store_true", help="overwrite an existing key file")
     keygen.set_defaults(handler=cmd_keygen)
+
+    from wmds.team_cli import add_team_commands  # here: wmds.team_cli imports this module
+
+    add_team_commands(commands)
     return parser
 
 
