@@ -8,7 +8,9 @@ from __future__ import annotations
 import hashlib
 from dataclasses import replace
 
-from wmds.core import Dot, Record, Replica, ReplicaConfig, VersionVector
+import pytest
+
+from wmds.core import Dot, Record, Replica, ReplicaConfig, UnauthorizedError, VersionVector
 from wmds.core.codec import encode_end, encode_records, signing_bytes
 from wmds.core.messages import End
 from wmds.core.policy import ACCEPTED, HeldRecords, Judgement, Verdict
@@ -43,6 +45,9 @@ class FakePolicy:
         if record.signature != fake_sign(secret, signing_bytes(record)):
             return Judgement(Verdict.REJECT, "bad_signature")
         return ACCEPTED
+
+    def refuse_write(self, topic: str, key: str, value: object) -> str | None:
+        return "read-only key" if key == "/read-only" else None
 
     def learn(self, record: Record) -> bool:
         if record.topic == TEAM and record.value is not None and record.key.endswith("/cert"):
@@ -208,3 +213,14 @@ def test_signed_team_converges_in_the_simulator_and_a_forger_gets_nowhere() -> N
         assert keys == ["/o/0", "/o/1", "/o/2"]
         assert all(v.dot.node != "mallory" for k in keys for v in r.get(OBJECTS, k).versions)  # type: ignore[union-attr]
         assert r.stats.rejected["bad_signature"] >= 1
+
+
+def test_a_write_the_policy_refuses_is_not_made() -> None:
+    a = replica("alpha", FakePolicy(), secret="s-alpha")
+    with pytest.raises(UnauthorizedError, match="read-only key"):
+        a.put(OBJECTS, "/read-only", {"x": 1}, 0.0)
+    with pytest.raises(UnauthorizedError):
+        a.delete(OBJECTS, "/read-only", 0.0, VersionVector())
+    with pytest.raises(UnauthorizedError):
+        a.put_many(OBJECTS, [("/fine", {"x": 1}), ("/read-only", {"x": 2})], 0.0)
+    assert a.keys(OBJECTS) == [] and a.store(OBJECTS).counter == 0

@@ -10,6 +10,7 @@ from wmds.core.errors import (
     DecodeError,
     LimitError,
     NotSubscribedError,
+    UnauthorizedError,
     ValidationError,
     WmdsError,
 )
@@ -41,6 +42,7 @@ __all__ = [
     "SyncFinished",
     "TopicStore",
     "TopicSubscribed",
+    "UnauthorizedError",
     "ValidationError",
     "VersionVector",
     "WmdsError",

@@ -19,6 +19,10 @@ class LimitError(ValidationError):
     """A value or message is larger than a configured limit."""
 
 
+class UnauthorizedError(WmdsError):
+    """The node's own member may not make this write (the team's rules say why)."""
+
+
 class NotSubscribedError(WmdsError):
     """A local operation names a topic this replica does not subscribe to."""
 

@@ -54,6 +54,11 @@ class RecordPolicy(Protocol):
         """A record a store took in; True when it changed what the policy knows."""
         ...
 
+    def refuse_write(self, topic: str, key: str, value: object) -> str | None:
+        """Why this node's own member may not write `value` (None: a delete) at `key`, or
+        None: the replica refuses a local write its peers would reject."""
+        ...
+
 
 Signer = Callable[[bytes], bytes]
 """Signs `wmds.core.codec.signing_bytes` of a local write (the node's member key)."""

@@ -35,7 +35,7 @@ from wmds.core.config import (
     TOPICS_MAX,
     ReplicaConfig,
 )
-from wmds.core.errors import DecodeError, LimitError, NotSubscribedError
+from wmds.core.errors import DecodeError, LimitError, NotSubscribedError, UnauthorizedError
 from wmds.core.events import (
     Event,
     KeyChanged,
@@ -176,6 +176,7 @@ class Replica:
         """Write a value locally; it is multicast within `batch_delay`. It supersedes the
         versions `context` covers (the `Entry.context` of the writer's read), or every
         version held when `context` is None (a blind write)."""
+        self._check_write(topic, key, value)
         store = self._local_store(topic)
         record = store.put(key, value, context)
         self._written(record, now)
@@ -187,6 +188,8 @@ class Replica:
     ) -> list[Record]:  # fmt: skip
         """Write several values (all checked first: a bad one writes nothing), each with
         the context of its key in `contexts`, blind for keys not in it."""
+        for key, value in items:
+            self._check_write(topic, key, value)
         store = self._local_store(topic)
         records = store.put_many(items, contexts)
         for record in records:
@@ -198,11 +201,20 @@ class Replica:
     ) -> Record | None:
         """Write a tombstone for `key` superseding what `context` covers (blind: every
         version held); a blind delete of a key never held writes nothing and returns None."""
+        self._check_write(topic, key, None)
         store = self._local_store(topic)
         record = store.delete(key, context)
         if record is not None:
             self._written(record, now)
         return record
+
+    def _check_write(self, topic: str, key: str, value: object) -> None:
+        """`UnauthorizedError` for a write the policy says its peers would reject."""
+        policy = self.config.policy
+        if policy is not None:
+            why = policy.refuse_write(topic, key, value)
+            if why is not None:
+                raise UnauthorizedError(why)
 
     def get(self, topic: str, key: str) -> Entry | None:
         store = self._read_store(topic)

@@ -1,0 +1,136 @@
+"""Who may write what in the team ontology: the authority model of Table 1 of the seed.
+
+`team_rules(writer, topic, key, value)` is the `wmds.security.team_policy.Rules` of a team with
+an authority: None when the verified `writer` (its role, its member id, the robot it commands)
+may write `value` (None: a delete) at `key`, else one line saying why not. Every node applies
+it to every record, so the verdict depends only on the record and the writer's certificate.
+
+| topic | keys | who may write |
+|---|---|---|
+| team | ``/nodes/<node>/info`` | the member named (its own) |
+| positions | ``/nodes/<node>/location`` | the member named |
+| alerts | ``/nodes/<node>/alert`` | the member named; the commander clears it (``active`` false) |
+| operation | ``/state``, ``/command`` | the commander |
+| pois | ``/pois/<id>`` | the commander |
+| commands | ``/robots/<robot>/command`` | the operator bound to the robot, or the commander |
+| commands | ``/robots/<robot>/ack``, ``/status`` | the robot named |
+| teleop | ``/robots/<robot>/velocity`` | the operator bound to the robot |
+| map | ``/meta``, ``/tiles/<tx>/<ty>`` | robots |
+| snapshots | ``/snapshots/<id>`` | robots |
+| objects | ``/objects/<id>`` | the commander and the analyst |
+| annotations | ``/annotations/<id>`` | every member |
+
+A key of an ontology topic that matches none of its patterns is refused; topics outside the
+ontology stay open to every member (free-form, as the seed intends). Certificates and
+revocations (``team`` ``/members/...``) are judged by the policy itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+from wmds.services import ontology as o
+
+
+class Writer(Protocol):
+    """What the rules read of a verified writer (`wmds.security.team_policy.Member`)."""
+
+    @property
+    def id(self) -> str: ...
+
+    @property
+    def role(self) -> str: ...
+
+    @property
+    def robot(self) -> str: ...
+
+
+Check = Callable[[Writer, dict[str, str], object], str | None]
+
+COMMANDER = "commander"
+ROBOTS = frozenset({"robot", "sim"})
+
+
+def _own(param: str) -> Check:
+    def check(writer: Writer, params: dict[str, str], value: object) -> str | None:
+        if params[param] == writer.id:
+            return None
+        return f"only {params[param]} writes its own {{what}}"
+
+    return check
+
+
+def _roles(*roles: str) -> Check:
+    allowed = frozenset(roles)
+
+    def check(writer: Writer, params: dict[str, str], value: object) -> str | None:
+        if writer.role in allowed:
+            return None
+        return f"only the {' or the '.join(sorted(allowed))} writes {{what}}"
+
+    return check
+
+
+def _alert(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    if params["node"] == writer.id:
+        return None
+    if writer.role == COMMANDER and isinstance(value, dict) and value.get("active") is False:
+        return None
+    return f"only {params['node']} raises its own {{what}}; the commander may clear it"
+
+
+def _command(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    if writer.role == COMMANDER or (writer.role == "operator" and writer.robot == params["robot"]):
+        return None
+    return f"only the operator bound to {params['robot']}, or the commander, writes {{what}}"
+
+
+def _teleop(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    if writer.role == "operator" and writer.robot == params["robot"]:
+        return None
+    return f"only the operator bound to {params['robot']} writes {{what}}"
+
+
+def _robot_own(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    if params["robot"] == writer.id:
+        return None
+    return f"only the robot {params['robot']} writes its {{what}}"
+
+
+def _anyone(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    return None
+
+
+RULES: dict[tuple[str, str], tuple[Check, str]] = {
+    (o.TEAM, "/nodes/<node>/info"): (_own("node"), "info"),
+    (o.POSITIONS, "/nodes/<node>/location"): (_own("node"), "location"),
+    (o.ALERTS, "/nodes/<node>/alert"): (_alert, "alert"),
+    (o.OPERATION, "/state"): (_roles(COMMANDER), "the operation state"),
+    (o.OPERATION, "/command"): (_roles(COMMANDER), "the command holder"),
+    (o.POIS, "/pois/<id>"): (_roles(COMMANDER), "POIs"),
+    (o.COMMANDS, "/robots/<robot>/command"): (_command, "the robot's commands"),
+    (o.COMMANDS, "/robots/<robot>/ack"): (_robot_own, "acks"),
+    (o.COMMANDS, "/robots/<robot>/status"): (_robot_own, "status"),
+    (o.TELEOP, "/robots/<robot>/velocity"): (_teleop, "teleoperation"),
+    (o.MAP, "/meta"): (_roles(*ROBOTS), "the map"),
+    (o.MAP, "/tiles/<tx>/<ty>"): (_roles(*ROBOTS), "the map"),
+    (o.SNAPSHOTS, "/snapshots/<id>"): (_roles(*ROBOTS), "snapshots"),
+    (o.OBJECTS, "/objects/<id>"): (_roles(COMMANDER, "analyst"), "objects of interest"),
+    (o.ANNOTATIONS, "/annotations/<id>"): (_anyone, "annotations"),
+}
+_missing = set(o.SCHEMAS) - set(RULES)
+assert not _missing, f"every key pattern of the ontology needs a rule: {sorted(_missing)}"
+
+
+def team_rules(writer: Writer, topic: str, key: str, value: object) -> str | None:
+    """None when `writer` may write `value` (None: a delete) at `key` of `topic`, else why."""
+    if topic not in o.TOPICS:
+        return None
+    try:
+        found = o.match(topic, key)
+    except o.OntologyError as exc:
+        return str(exc)
+    check, what = RULES[(topic, found.pattern)]
+    why = check(writer, dict(found.params), value)
+    return None if why is None else f"{topic} {key}: " + why.format(what=what)
