@@ -297,16 +297,20 @@ def rogue_attack(
         return {(o.COMMANDS, rogue.put(o.COMMANDS, key, {"id": "x", "kind": "stop"}, now).dot)}
     # A record under an honest member's origin with its value altered (the signature copied),
     # or one of its own with a broken signature: put straight into its store, so that it
-    # relays them like any record it holds.
+    # relays them like any record it holds (and claims their dots in its knowledge).
     if kind == "altered_copy":
         source = next((r for h in honest for r in h.store(o.POSITIONS).records()), None)
         if source is None:
             return set()
         record = replace(
-            source, value={"x": -1.0, "y": -1.0}, dot=Dot(source.dot.node, source.dot.counter + 500)
+            source, value={"x": -1.0, "y": -1.0}, dot=Dot(source.dot.node, source.dot.counter + 3)
         )
     else:
-        own = history.put(rogue, *allowed_write("rogue", 1), now)  # allowed: kept everywhere
-        record = replace(own, dot=Dot("rogue", own.dot.counter + 500), signature=bytes(64))
-    rogue.store(o.POSITIONS).apply(record)
-    return {(o.POSITIONS, record.dot)}
+        history.put(rogue, *allowed_write("rogue", 1), now)  # allowed: kept everywhere
+        store = rogue.store(o.ALERTS)
+        record = Record(
+            o.ALERTS, o.alert_key("rogue"), {"active": True, "set_by": "rogue"},
+            Dot("rogue", store.counter + 5), VersionVector(), bytes(64),
+        )  # fmt: skip
+    rogue.store(record.topic).apply(record)
+    return {(record.topic, record.dot)}

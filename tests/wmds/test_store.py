@@ -277,7 +277,13 @@ def test_merge_knowledge():
     assert s.knowledge.contains(Dot("a", 2))
     assert s.take_dirty().knowledge
     assert not s.merge_knowledge(Knowledge.of_dots([Dot("a", 2)]))
-    assert not s.apply(rec("a", 2))  # learned: never fetched or applied again
+    # a:2 is known but nothing held explains it (neither holds nor supersedes it): the
+    # knowledge came from a responder that claimed more than it held, and the record is taken.
+    assert s.apply(rec("a", 2))
+    assert not s.apply(rec("a", 2))  # now held: a duplicate
+    s.apply(rec("b", 1, {"a": 3}))
+    s.merge_knowledge(Knowledge.of_dots([Dot("a", 3)]))
+    assert not s.apply(rec("a", 3))  # known and superseded by b:1: never applied again
 
 
 def test_winner_only_keeps_the_highest_rank():

@@ -111,6 +111,7 @@ class _Pending:
     received: set[int] = field(default_factory=set)
     records: int = 0
     end: End | None = None
+    rejected: bool = False  # the answer held a record the policy refused
 
 
 class Replica:
@@ -476,9 +477,13 @@ class Replica:
         changed: dict[str, None] = {}
         learned = False
         policy = self.config.policy
+        refused = False
         for record in message.records:
-            if policy is not None and not self._admitted(record, message.sender, policy):
-                continue
+            if policy is not None:
+                verdict = self._judged(record, message.sender, policy)
+                if verdict is not Verdict.ACCEPT:
+                    refused = refused or verdict is Verdict.REJECT
+                    continue
             if store.apply(record):
                 changed[record.key] = None
                 learned = (policy is not None and policy.learn(record)) or learned
@@ -497,23 +502,22 @@ class Replica:
         if pending is not None and pending.req_id == message.req_id:
             pending.received.add(message.seq)
             pending.records += len(message.records)
+            pending.rejected = pending.rejected or refused
             pending.deadline = now + self.config.request_timeout
             self._check_answer(message.topic)
 
-    def _admitted(self, record: Record, sender: str, policy: RecordPolicy) -> bool:
-        """True when `policy` accepts `record`; a record held or rejected is counted (by
-        reason, and by the peer it came from) and goes no further: its dot is not learned."""
+    def _judged(self, record: Record, sender: str, policy: RecordPolicy) -> Verdict:
+        """`policy`'s verdict on `record`; a record held or rejected is counted (by reason,
+        and by the peer it came from) and goes no further: its dot is not learned."""
         judgement = policy.judge(record)
-        if judgement.verdict is Verdict.ACCEPT:
-            return True
         if judgement.verdict is Verdict.HOLD:
             if not self._held.holds(record.topic, record.dot):
                 self.stats.held[judgement.reason or "held"] += 1
             self._held.add(record, len(packb(record.value)))
-            return False
-        self.stats.rejected[judgement.reason or "rejected"] += 1
-        self.stats.rejected_from[(sender, judgement.reason or "rejected")] += 1
-        return False
+        elif judgement.verdict is Verdict.REJECT:
+            self.stats.rejected[judgement.reason or "rejected"] += 1
+            self.stats.rejected_from[(sender, judgement.reason or "rejected")] += 1
+        return judgement.verdict
 
     def _judge_held(self) -> None:
         """Judge the held records again (the policy learned a certificate or more)."""
@@ -612,9 +616,14 @@ class Replica:
             return
         del self._outstanding[topic]
         # A record held for its writer's certificate must not become known without being
-        # held in the store: then the next catch-up brings it again.
-        if not any(end.knowledge.contains(dot) for dot in self._held.dots(topic)):
+        # held in the store: then the next catch-up brings it again. And a responder that
+        # sent a record the policy refused is not believed on what it knows (its knowledge
+        # could name dots it holds only through forgeries, and we would never fetch them).
+        held = any(end.knowledge.contains(dot) for dot in self._held.dots(topic))
+        if not held and not pending.rejected:
             self._stores[topic].merge_knowledge(end.knowledge)
+        elif pending.rejected:
+            self.stats.ignored["end_of_refused_answer"] += 1
         self._events.append(SyncFinished(topic, pending.peer, pending.records, True))
 
     def _on_fragment(self, fragment: Fragment, addr: Address, now: float) -> None:

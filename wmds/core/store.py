@@ -161,13 +161,23 @@ class TopicStore:
         if record.dot.node == self.origin:
             self.raise_counter(record.dot.counter)
         self.raise_counter(record.context.max_counter(self.origin))
-        if not self.knowledge.add(record.dot):
-            return False
-        self._dirty.knowledge = True
         held = self._versions.get(record.key, [])
+        if not self.knowledge.add(record.dot):
+            # Known already. Normally it is held, or something held supersedes (or, winner
+            # only, outranks) it. If not, the dot was learned from a responder's knowledge
+            # alone (an End) that claimed more than it held: the record itself explains it.
+            if record.dot in self._by_dot or not self._unexplained(record, held):
+                return False
+        else:
+            self._dirty.knowledge = True
         if any(version.supersedes(record) for version in held):
             return False
         return self._merge(record, held)
+
+    def _unexplained(self, record: Record, held: list[Record]) -> bool:
+        if any(version.supersedes(record) for version in held):
+            return False
+        return not (self.winner_only and held and max(v.rank for v in held) > record.rank)
 
     def merge_knowledge(self, knowledge: Knowledge) -> bool:
         """Learn dots whose versions are held elsewhere or superseded (after a full catch-up)."""
