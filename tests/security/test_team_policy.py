@@ -299,12 +299,13 @@ def rogue_attack(
     # or one of its own with a broken signature: put straight into its store, so that it
     # relays them like any record it holds (and claims their dots in its knowledge).
     if kind == "altered_copy":
-        source = next((r for h in honest for r in h.store(o.POSITIONS).records()), None)
+        records = (r for h in honest for r in h.store(o.POSITIONS).records())
+        source = next((r for r in records if r.dot.node != "rogue"), None)
         if source is None:
             return set()
-        record = replace(
-            source, value={"x": -1.0, "y": -1.0}, dot=Dot(source.dot.node, source.dot.counter + 3)
-        )
+        # A dot of the honest origin far above any it uses, so that no honest write has it.
+        dot = Dot(source.dot.node, source.dot.counter + 10_000)
+        record = replace(source, value={"x": -1.0, "y": -1.0}, dot=dot)
     else:
         history.put(rogue, *allowed_write("rogue", 1), now)  # allowed: kept everywhere
         store = rogue.store(o.ALERTS)
