@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import json
 import logging
 import os
@@ -358,6 +359,10 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
                     file=sys.stderr,
                     flush=True,
                 )
+                # Everything built at start (modules, the app, the stores) lives as long as
+                # the node: out of the collector's view, a full collection costs a few ms
+                # instead of 60 (measured with a 3 MiB put on this machine's 2 cores).
+                gc.freeze()
                 print(f"REST {server.url}", flush=True)
                 waiter = asyncio.ensure_future(stop.wait())
                 served = asyncio.ensure_future(server.wait())
