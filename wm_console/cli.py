@@ -14,7 +14,13 @@ import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
-from wmds.node_options import NodeOptionError, add_node_options, node_config, sealed
+from wmds.node_options import (
+    NodeOptionError,
+    add_node_options,
+    load_node_credential,
+    node_config,
+    sealed,
+)
 
 PROG = "wm-console"
 EXIT_USAGE = 2
@@ -57,6 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = build_parser().parse_args(argv)
+    if args.credential and not args.attach:
+        credential = load_node_credential(args.credential)
+        if args.name is None:
+            args.name = credential.name
+        if args.robot is None and credential.robot:
+            args.robot = credential.robot  # the robot its certificate binds it to
     if args.name is None:
         args.name = DEFAULT_NAMES[args.role] + (f"-{args.robot}" if args.robot else "")
     if not args.name.strip():

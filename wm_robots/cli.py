@@ -101,7 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
             help=helps[kind],
             description=helps[kind][0].upper() + helps[kind][1:] + ".",
         )
-        sub.add_argument("--name", required=True, help=f"the robot's node name, e.g. {kind}-1")
+        sub.add_argument(
+            "--name",
+            help=f"the robot's node name, e.g. {kind}-1 (required without --credential,"
+            " which names it)",
+        )
         sub.add_argument(
             "--world",
             metavar="FILE",

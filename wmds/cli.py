@@ -193,8 +193,14 @@ def build_parser() -> argparse.ArgumentParser:
         " mode 0600), and stops cleanly on SIGINT, SIGTERM or SIGHUP. A --rest address other"
         " than loopback serves anyone who can reach it and holds the token.",
     )
-    run.add_argument("--name", required=True, help="the node's name, e.g. operator-1 or mapper")
-    run.add_argument("--role", default="", help="its role, e.g. operator, commander, robot")
+    run.add_argument(
+        "--name",
+        help="the node's name, e.g. operator-1 or mapper (required without --credential,"
+        " which names it)",
+    )
+    run.add_argument(
+        "--role", help="its role, e.g. operator, commander, robot (a credential's by default)"
+    )
     add_node_options(run, rest_default=DEFAULT_REST)
     run.add_argument("-v", "--verbose", action="store_true", help="log the node's activity")
     run.set_defaults(handler=cmd_run)
@@ -363,6 +369,7 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
                 # the node: out of the collector's view, a full collection costs a few ms
                 # instead of 60 (measured with a 3 MiB put on this machine's 2 cores).
                 gc.freeze()
+                print(f"wmds run: {node.trust}", file=sys.stderr, flush=True)
                 print(f"REST {server.url}", flush=True)
                 waiter = asyncio.ensure_future(stop.wait())
                 served = asyncio.ensure_future(server.wait())
@@ -618,6 +625,8 @@ def format_status(info: dict[str, Any], url: str) -> str:
     lines.append(f"node      {info['id']} ({info['name']}{role}) at {url}")
     if not info.get("insecure"):
         lines.append(f"security  {info.get('security', '')}")
+    if info.get("trust"):
+        lines.append(f"trust     {info['trust']}")
     topics = ", ".join(info.get("topics") or []) or "none yet"
     every = " (storing every topic seen)" if info.get("subscribe_all") else ""
     lines.append(f"topics    {topics}{every}")
@@ -642,11 +651,19 @@ def format_status(info: dict[str, Any], url: str) -> str:
         f"traffic   sent {sent} datagrams ({format_bytes(int(counters.get('bytes_sent', 0)))}),"
         f" received {received} ({format_bytes(int(counters.get('bytes_received', 0)))})"
     )
-    for name in ("dropped", "refused", "errors"):
+    for name in ("dropped", "refused", "errors", "rejected", "held"):
         group = counters.get(name) or {}
-        if isinstance(group, dict) and group:
-            parts = ", ".join(f"{reason} {count}" for reason, count in sorted(group.items()))
+        if isinstance(group, dict) and any(group.values()):
+            parts = ", ".join(
+                f"{reason} {count}" for reason, count in sorted(group.items()) if count
+            )
             lines.append(f"{name:<9} {parts}")
+    rejected_from = counters.get("rejected_from") or {}
+    if isinstance(rejected_from, dict):
+        for peer, reasons in sorted(rejected_from.items()):
+            if isinstance(reasons, dict):
+                parts = ", ".join(f"{reason} {count}" for reason, count in sorted(reasons.items()))
+                lines.append(f"  from {peer}: {parts}")
     if info.get("insecure"):
         lines.append("!!! INSECURE: run nodes with a team key (wmds keygen FILE) !!!")
     return "\n".join(lines)

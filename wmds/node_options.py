@@ -16,6 +16,7 @@ from wmds.core.errors import ValidationError
 from wmds.core.ids import check_topic
 
 ENV_DATA_DIR = "WMDS_DATA_DIR"
+ENV_CREDENTIAL = "WMDS_CREDENTIAL"
 NODE_FILE = "node.json"
 
 
@@ -126,6 +127,14 @@ def add_node_options(parser: argparse.ArgumentParser, *, rest_default: str | Non
             metavar="HOST:PORT",
             help=f"where to serve the REST API (default {rest_default}; port 0: any free port)",
         )
+    parser.add_argument(
+        "--credential",
+        metavar="FILE",
+        default=os.environ.get(ENV_CREDENTIAL) or None,
+        help="this member's credential (wmds team add wrote it; default $WMDS_CREDENTIAL):"
+        " the node's id, name and role come from it, it signs its writes and checks everyone's"
+        " (without it: the development mode, team key only, writers not verified)",
+    )
     security = parser.add_mutually_exclusive_group()
     security.add_argument(
         "--team-key",
@@ -169,11 +178,22 @@ def default_data_dir(name: str, env: dict[str, str] | None = None) -> Path:
     return root / "wmds" / slug(name)
 
 
-def node_config(args: argparse.Namespace, name: str, role: str, **extra: Any) -> Any:
-    """The `NodeConfig` of parsed node options (`NodeOptionError` if they make none)."""
+def node_config(args: argparse.Namespace, name: str | None, role: str | None, **extra: Any) -> Any:
+    """The `NodeConfig` of parsed node options (`NodeOptionError` if they make none).
+
+    With ``--credential`` the name and role are the credential's: `name` or `role` None
+    takes them from it, and one given must match it. Without, both must be given."""
     from wmds.aio import NodeConfig
     from wmds.aio.errors import NodeError
 
+    credential = load_node_credential(args.credential) if args.credential else None
+    if credential is not None:
+        name = credential.name if name is None else name
+        role = credential.role if role is None else role
+        extra.setdefault("rules", _team_rules())
+    if name is None:
+        raise NodeOptionError("give the node's --name (or a --credential that names it)")
+    role = "" if role is None else role
     data_dir = Path(args.data).expanduser() if args.data else default_data_dir(name)
     try:
         return NodeConfig(
@@ -186,10 +206,37 @@ def node_config(args: argparse.Namespace, name: str, role: str, **extra: Any) ->
             port=args.port,
             budget=args.budget,
             synchronous="FULL" if args.sync == "full" else "NORMAL",
+            credential=credential,
             **extra,
         )
     except (NodeError, ValidationError) as exc:
         raise NodeOptionError(str(exc)) from None
+
+
+def load_node_credential(path: str) -> Any:
+    """The member credential in file `path`, checked (`NodeOptionError` saying why not)."""
+    from wmds.core.errors import WmdsError
+    from wmds.security.team_dir import load_credential
+
+    try:
+        return load_credential(path)
+    except (WmdsError, OSError) as exc:
+        raise NodeOptionError(f"--credential: {exc}") from None
+
+
+def credential_warning(path: str | None) -> str | None:
+    """A warning when a credential file is readable by other users (None when fine)."""
+    if not path:
+        return None
+    from wmds.security.team_dir import private_file_warning
+
+    return private_file_warning(path)
+
+
+def _team_rules() -> Any:
+    from wmds.services.rules import team_rules
+
+    return team_rules
 
 
 def sealed(config: Any, args: argparse.Namespace) -> tuple[Any, str, str | None]:
@@ -201,8 +248,11 @@ def sealed(config: Any, args: argparse.Namespace) -> tuple[Any, str, str | None]
     """
     from wmds.security import make_sealer, resolve_team_key
 
-    resolved = resolve_team_key(args.team_key, args.insecure)
+    resolved = resolve_team_key(
+        args.team_key, args.insecure, credential_file=getattr(args, "credential", None)
+    )
     config = dataclasses.replace(
         config, sealer=lambda node_id, data_dir: make_sealer(resolved, node_id, data_dir)
     )
-    return config, resolved.message, resolved.warning
+    warnings = [resolved.warning, credential_warning(getattr(args, "credential", None))]
+    return config, resolved.message, "; ".join(w for w in warnings if w) or None

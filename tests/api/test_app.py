@@ -99,6 +99,8 @@ async def test_put_get_keys_delete(client: httpx.AsyncClient, node: Node) -> Non
     assert response.status_code == 200
     item = response.json()
     dot = f"{node.node_id}:1"
+    # the development mode: the node's own name and role, not verified by any certificate
+    writer = {"id": node.node_id, "name": node.name, "role": node.role, "verified": False}
     context = item.pop("context")
     assert isinstance(context, str) and context
     assert item == {
@@ -107,7 +109,8 @@ async def test_put_get_keys_delete(client: httpx.AsyncClient, node: Node) -> Non
         "value": value,
         "dot": dot,
         "tombstone": False,
-        "siblings": [{"value": value, "dot": dot, "tombstone": False}],
+        "writer": writer,
+        "siblings": [{"value": value, "dot": dot, "tombstone": False, "writer": writer}],
         "value_omitted": False,
         "written": dot,
     }
@@ -141,7 +144,9 @@ async def test_a_write_answer_leaves_a_large_value_out(
     big = {"raw": {"$bytes": "A" * (100 * 1024)}, "n": 1}
     put = (await client.put(f"{ITEM}/big", json=big)).json()
     assert put["value_omitted"] is True and put["value"] is None
-    assert put["siblings"] == [{"value": None, "dot": put["dot"], "tombstone": False}]
+    assert put["siblings"] == [
+        {"value": None, "dot": put["dot"], "tombstone": False, "writer": put["writer"]}
+    ]
     assert put["written"] == put["dot"] and put["context"]
     got = (await client.get(f"{ITEM}/big")).json()  # a read has it all
     assert got["value"] == big and got["value_omitted"] is False
@@ -416,6 +421,10 @@ async def test_watch_streams_changes_made_on_another_node(
             event = await next_event(queue)
             context = event.pop("context")
             assert isinstance(context, str) and context
+            # development mode: bravo's id, with the name its beacons announce once heard
+            writer = event["writer"]
+            assert writer["id"] == bravo.node_id and writer["verified"] is False
+            assert writer["name"] in ("bravo", "")
             assert event == {
                 "topic": "team",
                 "key": "/nodes/b/location",
@@ -423,11 +432,13 @@ async def test_watch_streams_changes_made_on_another_node(
                 "value_omitted": False,
                 "dot": f"{bravo.node_id}:2",
                 "deleted": False,
+                "writer": writer,
                 "siblings": [
                     {
                         "value": {"x": 3, "raw": {"$bytes": "AQ=="}},
                         "dot": f"{bravo.node_id}:2",
                         "tombstone": False,
+                        "writer": writer,
                     }
                 ],
                 "local": False,

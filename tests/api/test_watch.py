@@ -194,7 +194,9 @@ async def test_a_large_value_comes_as_a_notice_and_a_small_one_whole(
             large = await asyncio.wait_for(events.get(), 5)
             assert large["key"] == "/v/large" and large["value_omitted"] is True
             assert large["value"] is None and large["deleted"] is False
-            assert large["siblings"] == [{"value": None, "dot": large["dot"], "tombstone": False}]
+            assert large["siblings"] == [
+                {"value": None, "dot": large["dot"], "tombstone": False, "writer": large["writer"]}
+            ]
             got = (await http.get(f"{ITEM}/v/large")).json()
             assert got["dot"] == large["dot"] and got["context"] == large["context"]
             node.topic("team").put("/v/text", {"s": "\u0001" * 20000})  # 6 bytes each in JSON

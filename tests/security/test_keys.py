@@ -189,3 +189,24 @@ def test_default_location_that_cannot_be_created(tmp_path: Path) -> None:
     blocker.write_text("not a directory")
     with pytest.raises(KeyFileError, match="cannot create"):
         resolve_team_key(None, False, {"WMDS_CONFIG_DIR": str(blocker / "cfg")})
+
+
+def test_a_member_takes_its_team_directory_s_key_and_never_makes_one(tmp_path: Path) -> None:
+    team = tmp_path / "team"
+    (team / "members").mkdir(parents=True)
+    credential = team / "members" / "op.cred"
+    credential.write_text("{}")  # resolving the key does not read the credential
+    env = {"WMDS_CONFIG_DIR": str(tmp_path / "cfg")}
+    with pytest.raises(KeyFileError, match="no team key for the credential"):
+        resolve_team_key(None, False, env, credential_file=credential)
+    assert not (tmp_path / "cfg").exists()  # a member never starts a team of its own
+    key = generate_key_file(team / "team.key")
+    resolved = resolve_team_key(None, False, env, credential_file=credential)
+    assert resolved.key == key and resolved.path == team / "team.key"
+    assert "credential's team directory" in resolved.message
+    other = tmp_path / "other.key"
+    other_key = generate_key_file(other)  # --team-key still wins
+    assert resolve_team_key(str(other), False, env, credential_file=credential).key == other_key
+    loose = tmp_path / "op.cred"  # a credential outside a team directory: the default key
+    default = resolve_team_key(None, False, env)  # created
+    assert resolve_team_key(None, False, env, credential_file=loose).key == default.key

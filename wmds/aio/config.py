@@ -2,6 +2,12 @@
 
 It also owns the two translations the node makes at start: a new node id from the name
 (`new_node_id`), and the core's `ReplicaConfig` for the node (`replica_config`).
+
+A node of a team that has an authority runs with its member's `credential`
+(`wmds.security.authority.Credential`): its id is the member id, its name and role are the
+certificate's, it holds the ``team`` topic (where certificates travel) whatever `topics`
+says, and it signs its writes and checks everyone's with a `TeamPolicy` under `rules` (the
+team's: `wmds.services.rules.team_rules`; None checks signatures and certificates only).
 """
 
 from __future__ import annotations
@@ -26,6 +32,9 @@ from wmds.aio.sockets import (
 from wmds.core.config import TEAM_WINNER_ONLY, ReplicaConfig
 from wmds.core.ids import check_node_id
 from wmds.core.messages import Address
+from wmds.core.policy import RecordPolicy
+from wmds.security.authority import Credential
+from wmds.security.team_policy import TEAM_TOPIC, Rules
 
 MAX_DATAGRAM = 1200  # bytes on the wire, sealed: fits any link MTU without IP fragmentation
 DB_NAME = "node.db"
@@ -64,10 +73,29 @@ class NodeConfig:
     synchronous: Literal["FULL", "NORMAL"] = "FULL"
     rcvbuf: int = RCVBUF
     replica_options: Mapping[str, Any] = field(default_factory=dict)
+    credential: Credential | None = field(default=None, repr=False)
+    rules: Rules | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
             raise NodeError("a node needs a name (e.g. 'operator-1' or 'mapper')")
+        credential = self.credential
+        if credential is not None:
+            if not isinstance(credential, Credential):
+                raise NodeError("credential must be a wmds.security.authority.Credential")
+            for what, given, certified in (
+                ("name", self.name, credential.name),
+                ("role", self.role, credential.role),
+            ):
+                if given != certified:
+                    raise NodeError(
+                        f"the node's {what} {given!r} is not its credential's ({certified!r},"
+                        f" member {credential.member})"
+                    )
+            if self.topics is not None:  # certificates travel in `team`: the policy needs it
+                object.__setattr__(self, "topics", frozenset(self.topics) | {TEAM_TOPIC})
+        elif self.rules is not None:
+            raise NodeError("rules apply to a node with a credential only")
         object.__setattr__(self, "data_dir", Path(self.data_dir))
         if self.topics is not None:
             object.__setattr__(self, "topics", frozenset(self.topics))
@@ -90,6 +118,8 @@ class NodeConfig:
             "send_budget",
             "beacon_interval",
             "incarnation",
+            "policy",
+            "signer",
         }
         for option in self.replica_options:
             if option not in known:
@@ -115,11 +145,21 @@ class NodeConfig:
             rcvbuf=self.rcvbuf,
         )
 
-    def replica_config(self, node_id: str, address: Address, overhead: int = 0) -> ReplicaConfig:
-        """The core's configuration; its datagrams leave `overhead` bytes for the sealer."""
+    def replica_config(
+        self,
+        node_id: str,
+        address: Address,
+        overhead: int = 0,
+        policy: RecordPolicy | None = None,
+    ) -> ReplicaConfig:
+        """The core's configuration; its datagrams leave `overhead` bytes for the sealer.
+        With a credential, local writes are signed with it and `policy` judges records."""
         max_datagram = MAX_DATAGRAM - overhead
         options: dict[str, Any] = dict(self.replica_options)
         options.setdefault("send_burst", max(24_000, max_datagram))
+        if self.credential is not None:
+            options["policy"] = policy
+            options["signer"] = self.credential.sign
         return ReplicaConfig(
             node_id=node_id,
             address=address,

@@ -35,6 +35,7 @@ import errno
 import ipaddress
 import logging
 import os
+import secrets
 import socket
 import stat
 from collections import Counter, deque
@@ -57,6 +58,7 @@ from wmds.aio.sockets import NodeSockets, is_loopback, open_sockets
 from wmds.aio.watch import WATCH_MAXSIZE, Watch
 from wmds.core.events import KeyChanged
 from wmds.core.ids import (
+    NODE_ID_MAX,
     Value,
     check_prefix,
     check_topic,
@@ -65,6 +67,8 @@ from wmds.core.messages import Address
 from wmds.core.record import Entry, Record
 from wmds.core.replica import Replica
 from wmds.core.vclock import VersionVector
+from wmds.security.authority import Credential, certificate_key, certificate_value
+from wmds.security.team_policy import TEAM_TOPIC, Member, TeamPolicy
 from wmds.storage import SqliteStorage, StorageError, persist, start_replica
 
 log = logging.getLogger("wmds.aio")
@@ -156,6 +160,7 @@ class Node:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._sockets: NodeSockets | None = None
         self._replica: Replica | None = None
+        self._policy: TeamPolicy | None = None
         self._storage: SqliteStorage | None = None
         self._own: Address = ("", 0)
         self._group: Address = (config.group, config.port)
@@ -194,12 +199,12 @@ class Node:
         try:
             address = sockets.unicast_address
             storage = SqliteStorage(config.db_path, synchronous=config.synchronous)
-            storage.claim_node_id(storage.node_id or new_node_id(config.name))
+            policy = self._claim(storage)
             sealer, resource = self._make_sealer(storage)
             assert storage.node_id is not None
             node_id = storage.node_id
             replica = start_replica(
-                storage, config.replica_config(node_id, address, sealer.overhead)
+                storage, config.replica_config(node_id, address, sealer.overhead, policy)
             )
         except BaseException:
             sockets.close()
@@ -213,8 +218,11 @@ class Node:
         self._sealer, self._seal_resource = sealer, resource
         self._loop, self._sockets = loop, sockets
         self._replica, self._storage = replica, storage
+        self._policy = policy
         self._own = address
         self._state = "started"
+        if config.credential is not None:
+            self._publish_certificate(config.credential)
         loop.add_reader(sockets.multicast, self._on_readable, sockets.multicast)
         loop.add_reader(sockets.unicast, self._on_readable, sockets.unicast)
         self._arm_timer(self._now())
@@ -332,6 +340,44 @@ class Node:
         if notes:
             log.warning("%s", "; ".join(notes))
 
+    def _claim(self, storage: SqliteStorage) -> TeamPolicy | None:
+        """Give the store its owner; with a credential, the member's policy.
+
+        A member's node id is its member id whatever the data directory, so a new store
+        of a member writes in a random epoch and seals as a random sender id: its dots and
+        nonces cannot be ones the member used from another store (a lost laptop's)."""
+        config = self.config
+        credential = config.credential
+        if credential is None:
+            storage.claim_node_id(storage.node_id or new_node_id(config.name))
+            return None
+        member = credential.member
+        owner = storage.node_id
+        if owner is None:
+            epoch = 1 + secrets.randbelow(2**30 - 1)
+            sender = f"{member[: NODE_ID_MAX - 11]}.s{secrets.token_hex(4)}"
+            storage.claim_node_id(member, epoch=epoch, seal_sender=sender)
+        elif owner != member:
+            raise NodeError(
+                f"data directory {config.data_dir} holds node {owner}, not member"
+                f" {credential.name} ({member}) of the credential: give the member a data"
+                " directory of its own with --data"
+            )
+        return TeamPolicy(credential.authority_public_key, rules=config.rules, me=credential)
+
+    def _publish_certificate(self, credential: Credential) -> None:
+        """Put the member's certificate in `team` unless the store holds it already: any
+        peer then learns it (and so can check this member's records) from any other."""
+        replica = self._core()
+        if TEAM_TOPIC not in replica.topics:
+            self.subscribe(TEAM_TOPIC)
+        key = certificate_key(credential.member)
+        value = certificate_value(credential.certificate)
+        entry = replica.get(TEAM_TOPIC, key)
+        if entry is not None and any(version.value == value for version in entry.versions):
+            return
+        self._put(TEAM_TOPIC, key, value, None)
+
     def _make_sealer(self, storage: SqliteStorage) -> tuple[DatagramSealer, Closeable | None]:
         """The sealer for the store's node id, its counters attached to the store.
 
@@ -341,9 +387,9 @@ class Node:
         """
         config = self.config
         for attempt in range(2):
-            node_id = storage.node_id
-            assert node_id is not None
-            sealer, resource = make_node_sealer(config.sealer, node_id, config.data_dir)
+            sender = storage.seal_sender
+            assert sender is not None
+            sealer, resource = make_node_sealer(config.sealer, sender, config.data_dir)
             if not isinstance(resource, CounterUser):
                 return sealer, resource
             try:
@@ -356,6 +402,14 @@ class Node:
             resource.close()
             if attempt:
                 break
+            node_id = storage.node_id
+            assert node_id is not None
+            if config.credential is not None:
+                raise NodeError(
+                    f"{storage.path} holds no nonce counter mark for member {node_id}: sealing"
+                    " as it again could reuse nonces; start the member on a new data directory"
+                    " (--data)"
+                )
             new_id = new_node_id(config.name)
             storage.take_new_node_id(new_id)
             log.warning(
@@ -401,6 +455,43 @@ class Node:
     def insecure(self) -> bool:
         """True when datagrams are neither encrypted nor authenticated (say so loudly)."""
         return self.sealer.insecure
+
+    @property
+    def member(self) -> Member | None:
+        """The team member this node runs as (its credential's), or None: a node of the
+        development mode (team key only), whose writes a team with an authority refuses."""
+        credential = self.config.credential
+        return None if credential is None else Member.of(credential.certificate)
+
+    @property
+    def policy(self) -> TeamPolicy | None:
+        """The team's policy this node checks every record with (None without credential)."""
+        self._core()
+        return self._policy
+
+    @property
+    def trust(self) -> str:
+        """One line on who the node believes: the team authority's members, or the team
+        key only (development), or nobody checks anything (insecure)."""
+        member = self.member
+        if member is not None:
+            credential = self.config.credential
+            assert credential is not None
+            rules = "its rules" if self.config.rules is not None else "no rules"
+            return (
+                f"team {credential.team}: member {member.name} ({member.role}); records"
+                f" signed and checked against the team's certificates and {rules}"
+            )
+        if self.insecure:
+            return "development mode, INSECURE: no team key, no signatures"
+        return "development mode (team key only): writers are not verified"
+
+    def writer(self, origin: str) -> Member | None:
+        """The verified member who writes under dot origin `origin`: its certificate's id,
+        name, role (and robot), or None when this node checks no writer (no credential)
+        or has not got that member's certificate."""
+        policy = self.policy
+        return None if policy is None else policy.member(origin)
 
     @property
     def sealer(self) -> DatagramSealer:
@@ -487,6 +578,14 @@ class Node:
             "dropped": dict(self._dropped + stats.dropped),
             "ignored": dict(self._ignored + stats.ignored),
             "refused": dict(stats.refused),
+            # records the team's policy refused (by reason; by peer and reason) or holds
+            # for their writer's certificate: always there, zero without a credential
+            "rejected": {
+                reason: stats.rejected.get(reason, 0)
+                for reason in sorted({*REJECT_REASONS, *stats.rejected})
+            },
+            "rejected_from": _by_peer(stats.rejected_from),
+            "held": dict(stats.held),
             "errors": dict(self._errors),
             "watch_dropped": self._watch_dropped
             + sum(w.dropped for ws in self._watchers.values() for w in ws),
@@ -813,6 +912,16 @@ class Node:
     def __repr__(self) -> str:
         ident = self._replica.node_id if self._replica is not None else self.config.name
         return f"Node({ident!r}, {self._state})"
+
+
+REJECT_REASONS = ("bad_signature", "unauthorized", "revoked", "unsigned")
+
+
+def _by_peer(counts: Mapping[tuple[str, str], int]) -> dict[str, dict[str, int]]:
+    table: dict[str, dict[str, int]] = {}
+    for (peer, reason), count in sorted(counts.items()):
+        table.setdefault(peer, {})[reason] = count
+    return table
 
 
 def _errno_name(exc: OSError) -> str:

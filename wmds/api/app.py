@@ -33,7 +33,7 @@ from wmds.api.context_token import (
     ContextTokenError,
     parse_context_token,
 )
-from wmds.api.convert import dot_text, item_json, token_of
+from wmds.api.convert import Writers, dot_text, item_json, token_of, unknown_writer
 from wmds.api.models import (
     TOPIC_PATTERN,
     ErrorBody,
@@ -61,6 +61,7 @@ from wmds.core.errors import (
     ContextError,
     LimitError,
     NotSubscribedError,
+    UnauthorizedError,
     ValidationError,
     WmdsError,
 )
@@ -152,6 +153,43 @@ def peer_json(peer: PeerStatus) -> dict[str, Any]:
     }
 
 
+def member_json(node: Node) -> dict[str, Any] | None:
+    """The member a node runs as (`NodeInfo.member`), or None in the development mode."""
+    member = node.member
+    if member is None:
+        return None
+    policy = node.policy
+    return {
+        "id": member.id,
+        "name": member.name,
+        "role": member.role,
+        "robot": member.robot,
+        "team": policy.team if policy is not None else "",
+    }
+
+
+def writer_lookup(node: Node) -> Writers:
+    """The writer of a dot's origin as the node knows it: verified from the member's
+    certificate, else (the development mode, or a certificate not held yet) the node id
+    with the name and role the writer announced, ``"verified": false``."""
+
+    def writer(origin: str) -> dict[str, Any]:
+        member = node.writer(origin)
+        if member is not None:
+            return {"id": member.id, "name": member.name, "role": member.role, "verified": True}
+        found = unknown_writer(origin)
+        if found["id"] == node.node_id:
+            found.update(name=node.name, role=node.role)
+        else:
+            for peer in node.replica.peers():
+                if peer.node_id == found["id"]:
+                    found.update(name=peer.name, role=peer.role)
+                    break
+        return found
+
+    return writer
+
+
 def security_line(node: Node) -> str:
     """The status line of the node's sealer (`wmds.security`): loud when insecure."""
     if node.insecure:
@@ -224,6 +262,9 @@ def install_error_handlers(app: FastAPI) -> None:
         # Reading a topic not held: it is not there (404); writing one: subscribe first (409).
         return error(409 if request.method in ("PUT", "POST") else 404, str(exc))
 
+    async def on_unauthorized(request: Request, exc: Exception) -> JSONResponse:
+        return error(403, f"not allowed: {exc}")
+
     async def on_wmds(request: Request, exc: Exception) -> JSONResponse:
         return error(503, f"the node cannot serve this request: {exc}")
 
@@ -234,6 +275,7 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ContextTokenError, on_context)
     app.add_exception_handler(ValidationError, on_validation)
     app.add_exception_handler(NotSubscribedError, on_not_subscribed)
+    app.add_exception_handler(UnauthorizedError, on_unauthorized)
     app.add_exception_handler(WmdsError, on_wmds)
 
 
@@ -454,6 +496,10 @@ CONTEXT_HEADERS: dict[str, Any] = {
 
 ERRORS: dict[int | str, dict[str, Any]] = {
     400: {"model": ErrorBody, "description": f"The {HEADER} token is malformed or foreign."},
+    403: {
+        "model": ErrorBody,
+        "description": "This node's member may not make this write (the team rule is named).",
+    },
     404: {"model": ErrorBody, "description": "Not found (no such key, topic or route)."},
     409: {"model": ErrorBody, "description": "The topic is not subscribed: subscribe first."},
     413: {"model": ErrorBody, "description": "The value or body is larger than allowed."},
@@ -516,7 +562,9 @@ def create_app(
         bytes_max=watch_bytes_max,
         inline_max=value_inline_max,
         close_grace=close_grace,
+        writers=writer_lookup(node),
     )
+    writers = hub.writers
 
     async def close_streams() -> None:
         hub.close_all("the node is stopping")
@@ -553,7 +601,7 @@ def create_app(
             if record is None:
                 raise HTTPException(404, f"key {full} is not held in topic {topic_handle.name!r}")
             entry = Entry(record.topic, record.key, (record,))
-        body = item_json(entry, omit_over=value_inline_max)
+        body = item_json(entry, omit_over=value_inline_max, writers=writers)
         body["written"] = None if record is None else dot_text(record)
         response.headers[HEADER] = body["context"]
         return body
@@ -581,6 +629,8 @@ def create_app(
             "topics": sorted(node.topics),
             "subscribe_all": node.subscribes_all,
             "peers": peers,
+            "member": member_json(node),
+            "trust": node.trust,
             "counters": plain(node.counters()),
             "rest": rest_json(),
         }
@@ -611,14 +661,14 @@ def create_app(
         """The value of a key (the winner), every version held (siblings), and the context
         of this read (also as the `WM-Context` header), to send back with a write."""
         _, _, entry = present(topic, key)
-        body = item_json(entry)
+        body = item_json(entry, writers=writers)
         response.headers[HEADER] = body["context"]
         return body
 
     @app.put(
         f"{API_PREFIX}/topics/{{topic}}/items/{{key:path}}",
         response_model=ItemBody,
-        responses=_item_responses(400, 404, 409, 413, 422),
+        responses=_item_responses(400, 403, 404, 409, 413, 422),
         tags=["items"],
     )
     async def put_item(
@@ -651,7 +701,7 @@ def create_app(
     @app.delete(
         f"{API_PREFIX}/topics/{{topic}}/items/{{key:path}}",
         response_model=ItemBody,
-        responses=_item_responses(400, 404, 422),
+        responses=_item_responses(400, 403, 404, 422),
         tags=["items"],
     )
     async def delete_item(

@@ -7,6 +7,7 @@ appear as JSON objects with bytes as ``{"$bytes": base64}`` (`wmds.api.values`),
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from wmds.api.context_token import context_token
@@ -15,14 +16,31 @@ from wmds.core.events import KeyChanged
 from wmds.core.record import Entry, Record
 from wmds.core.vclock import VersionVector
 
+Writers = Callable[[str], dict[str, Any]]
+"""The writer of a dot's origin as JSON: ``{"id", "name", "role", "verified"}``."""
+
+
+def unknown_writer(origin: str) -> dict[str, Any]:
+    """The writer JSON of an origin nothing is known about (no lookup given)."""
+    head, _, epoch = origin.rpartition(".")
+    member = head if head and epoch.isdecimal() else origin
+    return {"id": member, "name": "", "role": "", "verified": False}
+
 
 def dot_text(record: Record) -> str:
     return f"{record.dot[0]}:{record.dot[1]}"
 
 
-def sibling_json(record: Record, *, omit_value: bool = False) -> dict[str, Any]:
+def sibling_json(
+    record: Record, *, omit_value: bool = False, writers: Writers = unknown_writer
+) -> dict[str, Any]:
     value = None if record.value is None or omit_value else to_json(record.value)
-    return {"value": value, "dot": dot_text(record), "tombstone": record.value is None}
+    return {
+        "value": value,
+        "dot": dot_text(record),
+        "tombstone": record.value is None,
+        "writer": writers(record.dot[0]),
+    }
 
 
 def token_of(topic: str, key: str, entry: Entry | None) -> str:
@@ -30,7 +48,9 @@ def token_of(topic: str, key: str, entry: Entry | None) -> str:
     return context_token(topic, key, entry.context if entry is not None else VersionVector())
 
 
-def item_json(entry: Entry, *, omit_over: int | None = None) -> dict[str, Any]:
+def item_json(
+    entry: Entry, *, omit_over: int | None = None, writers: Writers = unknown_writer
+) -> dict[str, Any]:
     """An item (`wmds.api.models.ItemBody`). With `omit_over`, values that encode to more
     than that many bytes (every version's, counted once) are left out: ``value_omitted`` is
     true and the values are null (the answer of a write: its client has the value)."""
@@ -44,12 +64,17 @@ def item_json(entry: Entry, *, omit_over: int | None = None) -> dict[str, Any]:
         "value_omitted": omit,
         "dot": dot_text(winner),
         "tombstone": winner.value is None,
-        "siblings": [sibling_json(version, omit_value=omit) for version in entry.versions],
+        "writer": writers(winner.dot[0]),
+        "siblings": [
+            sibling_json(version, omit_value=omit, writers=writers) for version in entry.versions
+        ],
         "context": token_of(entry.topic, entry.key, entry),
     }
 
 
-def change_json(change: KeyChanged, *, omit_values: bool = False) -> dict[str, Any]:
+def change_json(
+    change: KeyChanged, *, omit_values: bool = False, writers: Writers = unknown_writer
+) -> dict[str, Any]:
     """A watch event (`wmds.api.models.WatchEvent`). With `omit_values` it is a notice: the
     values of the winner and of every sibling are null and ``value_omitted`` is true (the
     client GETs the item); dots, tombstones and the context are kept."""
@@ -67,7 +92,10 @@ def change_json(change: KeyChanged, *, omit_values: bool = False) -> dict[str, A
         "value_omitted": omitted,
         "dot": None if winner is None else dot_text(winner),
         "deleted": all(version.value is None for version in versions),
-        "siblings": [sibling_json(version, omit_value=omitted) for version in versions],
+        "writer": None if winner is None else writers(winner.dot[0]),
+        "siblings": [
+            sibling_json(version, omit_value=omitted, writers=writers) for version in versions
+        ],
         "local": bool(change.local),
         "context": token_of(change.topic, change.key, entry),
     }

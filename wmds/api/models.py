@@ -91,6 +91,27 @@ class RestInfo(BaseModel):
     )
 
 
+class WriterModel(BaseModel):
+    """Who wrote a version: the member of its dot's origin."""
+
+    id: str = Field(description="The writer's member (node) id.")
+    name: str
+    role: str
+    verified: bool = Field(
+        description="True when the name and role come from the member's certificate, checked"
+        " against the team authority with the version's signature; false in the development"
+        " mode (team key only), where they are what the writer announced."
+    )
+
+
+class MemberModel(BaseModel):
+    id: str
+    name: str
+    role: str
+    robot: str = Field(description="For an operator, the member id of the robot it commands.")
+    team: str = Field(description="The team id (of its authority's public key).")
+
+
 class NodeInfo(BaseModel):
     id: str
     name: str
@@ -101,7 +122,16 @@ class NodeInfo(BaseModel):
     topics: list[str] = Field(description="The topics this node holds.")
     subscribe_all: bool = Field(description="True when every topic seen is stored.")
     peers: list[PeerModel]
-    counters: dict[str, Any] = Field(description="Datagram counters (sent, received, dropped).")
+    member: MemberModel | None = Field(
+        description="The team member this node runs as (its credential); null in the"
+        " development mode (team key only)."
+    )
+    trust: str = Field(description="One line on whose records this node believes.")
+    counters: dict[str, Any] = Field(
+        description="Datagram counters (sent, received, dropped), and records the team's"
+        " policy refused (`rejected` by reason: bad_signature, unauthorized, revoked,"
+        " unsigned; `rejected_from` by peer and reason) or holds for a certificate (`held`)."
+    )
     rest: RestInfo
 
 
@@ -118,6 +148,7 @@ class SiblingModel(BaseModel):
     value: dict[str, Any] | None = Field(description=VALUE_DESCRIPTION)
     dot: str = Field(description=DOT_DESCRIPTION)
     tombstone: bool
+    writer: WriterModel
 
 
 class ItemBody(BaseModel):
@@ -128,6 +159,7 @@ class ItemBody(BaseModel):
     )
     dot: str = Field(description="The winning version's dot, 'node-id:counter'.")
     tombstone: bool = Field(description="True when the winning version is a tombstone.")
+    writer: WriterModel = Field(description="Who wrote the winning version.")
     siblings: list[SiblingModel] = Field(
         description="Every version held, winner first; more than one means concurrent writes."
     )
@@ -161,6 +193,7 @@ class WatchEvent(BaseModel):
     )
     dot: str | None = Field(description="The winning version's dot; null if nothing is held.")
     deleted: bool = Field(description="True when every version held is a tombstone.")
+    writer: WriterModel | None = Field(description="Who wrote the winning version.")
     siblings: list[SiblingModel]
     local: bool = Field(description="True for this node's own writes.")
     context: str = Field(description=CONTEXT_DESCRIPTION)

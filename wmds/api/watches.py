@@ -34,7 +34,7 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from wmds.aio import Node, Watch
-from wmds.api.convert import change_json, encoded_size_over
+from wmds.api.convert import Writers, change_json, encoded_size_over, unknown_writer
 from wmds.api.paths import VALUE_INLINE_MAX
 from wmds.core.events import KeyChanged
 from wmds.core.ids import key_in_subtree
@@ -56,19 +56,21 @@ class TooManyStreams(Exception):
     """The node serves `WATCH_STREAMS_MAX` watch streams already (one line)."""
 
 
-def encode_event(change: KeyChanged, inline_max: int = VALUE_INLINE_MAX) -> tuple[bytes, bool]:
+def encode_event(
+    change: KeyChanged, inline_max: int = VALUE_INLINE_MAX, writers: Writers = unknown_writer
+) -> tuple[bytes, bool]:
     """The SSE bytes of a change (``data: JSON`` and a blank line), and whether its values
     were left out because they (every version's, counted once) encode to more than
     `inline_max` bytes. A quick walk decides for large values without encoding them."""
     entry = change.entry
     values = [v.value for v in entry.versions if v.value is not None] if entry is not None else []
     omit = encoded_size_over(values, inline_max)
-    body = change_json(change, omit_values=omit)
+    body = change_json(change, omit_values=omit, writers=writers)
     if not omit and values:
         size = len(json.dumps([sibling["value"] for sibling in body["siblings"]]))
         if size > inline_max:
             omit = True
-            body = change_json(change, omit_values=True)
+            body = change_json(change, omit_values=True, writers=writers)
     text = json.dumps(body, separators=(",", ":"))
     return b"data: " + text.encode("utf-8") + b"\n\n", omit
 
@@ -187,8 +189,10 @@ class WatchHub:
         bytes_max: int = STREAM_BYTES_MAX,
         inline_max: int = VALUE_INLINE_MAX,
         close_grace: float = CLOSE_GRACE_S,
+        writers: Writers = unknown_writer,
     ) -> None:
         self.node = node
+        self.writers = writers
         self.streams_max = streams_max
         self.pending_max = pending_max
         self.bytes_max = bytes_max
@@ -204,7 +208,7 @@ class WatchHub:
         self.abort_connection: Callable[[dict[str, Any]], bool] | None = None
 
     def encode(self, change: KeyChanged) -> tuple[bytes, bool]:
-        return encode_event(change, self.inline_max)
+        return encode_event(change, self.inline_max, self.writers)
 
     def open(self, topic: str, prefix: str) -> EventQueue:
         """A new stream of `topic`'s keys under `prefix` (`TooManyStreams` past the cap; the

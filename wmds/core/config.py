@@ -22,14 +22,15 @@ SUBSCRIPTIONS_MAX = 400  # subscribed here (configured, REST, local writes), res
 REMOTE_TOPICS_MAX = TOPICS_MAX - RESERVED_TOPICS_MAX - SUBSCRIPTIONS_MAX  # 500, subscribe_all
 BEACON_INTERVAL_MAX = 600.0  # s, however large the team
 
-# Alerts and operation state first, then POIs and objects, then positions and commands, then
-# map tiles, then snapshots (the team ontology names the topics).
+# The team (members' certificates), alerts and operation state first, then POIs and
+# objects, then positions and commands, then map tiles, then snapshots (the team ontology
+# names the topics).
 TOPIC_PRIORITIES = {
+    "team": 0,  # certificates: a node must know a writer before it can take its records
     "alerts": 0,
     "operation": 0,
     "pois": 1,
     "objects": 1,
-    "team": 2,
     "positions": 2,
     "commands": 2,
     "teleop": 2,

@@ -147,11 +147,18 @@ def resolve_team_key(
     team_key_file: str | os.PathLike[str] | None,
     insecure: bool,
     env: Mapping[str, str] | None = None,
+    *,
+    credential_file: str | os.PathLike[str] | None = None,
 ) -> ResolvedKey:
     """The key a node uses: `team_key_file` (``--team-key``), else ``$WMDS_TEAM_KEY_FILE``,
     else the default location, created on first use. `insecure` (``--insecure``) uses none.
 
     A named file (option or variable) must exist: a typo must not silently start a new team.
+    A node with a member credential (`credential_file`, ``--credential``) belongs to a team
+    that exists already: after the option and the variable it takes the team key of the
+    team directory its credential is in (``DIR/team.key`` for ``DIR/members/NAME.cred``,
+    as `wmds team` lays them out), then the default location if a key is there; it never
+    creates one (a new key would make it a team of its own).
     """
     env = os.environ if env is None else env
     if insecure:
@@ -164,6 +171,17 @@ def resolve_team_key(
     if from_env:
         return _named(Path(from_env).expanduser(), ENV_KEY_FILE)
     path = default_key_path(env)
+    if credential_file is not None:
+        beside = team_key_beside(credential_file)
+        if beside is not None:
+            return _named(beside, "the credential's team directory")
+        if path.exists():
+            return _loaded(path, "default", created=False)
+        raise KeyFileError(
+            f"no team key for the credential {Path(credential_file).expanduser()}: give the"
+            f" team's key with --team-key FILE (its team directory's {KEY_FILE_NAME}; none is"
+            f" next to the credential, nor at {path})"
+        )
     if path.exists():
         return _loaded(path, "default", created=False)
     try:
@@ -180,6 +198,16 @@ def resolve_team_key(
         f"created team key {path} (id {key_id(key).hex()}): copy it to every teammate",
         "default",
     )
+
+
+def team_key_beside(credential_file: str | os.PathLike[str]) -> Path | None:
+    """``DIR/team.key`` when `credential_file` is ``DIR/members/NAME.cred`` and that key
+    file exists (the layout of a team directory: `wmds.security.team_dir`), else None."""
+    credential = Path(credential_file).expanduser()
+    if credential.parent.name != "members":
+        return None
+    candidate = credential.parent.parent / KEY_FILE_NAME
+    return candidate if candidate.exists() or candidate.is_symlink() else None
 
 
 def _named(path: Path, source: str) -> ResolvedKey:

@@ -44,7 +44,8 @@ Rules this module keeps:
   The same holds for any store `save` has not loaded or saved before.
 
 Schema (version 1): ``meta(name, value)`` holds ``format='wmds'``, ``schema``, ``node_id``,
-``seal_mark`` (decimal text: it may reach 2**64), ``epoch``, ``running`` and ``incarnation``;
+``seal_mark`` (decimal text: it may reach 2**64), ``seal_sender`` (a member's, see
+`claim_node_id`), ``epoch``, ``running`` and ``incarnation``;
 ``counters(topic, counter)``; ``records(topic, origin, counter, key, value, context)`` keyed by
 the dot, indexed by ``(topic, key)``; ``knowledge(topic, origin, base, exceptions)``.
 """
@@ -177,9 +178,22 @@ class SqliteStorage:
         """The node this file belongs to; None for a file no node has claimed yet."""
         return self._node_id
 
-    def claim_node_id(self, node_id: str) -> None:
-        """Record `node_id` as this file's owner; raise if another node owns it."""
+    def claim_node_id(
+        self, node_id: str, *, epoch: int = 0, seal_sender: str | None = None
+    ) -> None:
+        """Record `node_id` as this file's owner; raise if another node owns it.
+
+        A new owner starts in `epoch` (its origin ``<node id>.<epoch>``, or the node id for
+        0) and seals as `seal_sender` (default: the node id). A node id that is not new to
+        the team, such as a member's on a new data directory, must neither write the dots
+        nor seal with the nonces it used from another file: it gives an `epoch` and a
+        `seal_sender` no file of that id has used (both ignored when the file has an owner
+        already)."""
         check_node_id(node_id)
+        if not 0 <= epoch < 2**30:
+            raise ValueError(f"epoch must be in 0..2**30, got {epoch!r}")
+        if seal_sender is not None:
+            check_node_id(seal_sender)
         if self._node_id == node_id:
             return
         if self._node_id is not None:
@@ -193,7 +207,28 @@ class SqliteStorage:
             # A new node id has used no counter: its mark is born with it (a mark left in a
             # file whose node id was removed by hand is kept: higher is always safe).
             conn.execute("INSERT OR IGNORE INTO meta VALUES ('seal_mark', '1')")
+            if epoch:
+                conn.execute("INSERT OR REPLACE INTO meta VALUES ('epoch', ?)", (epoch,))
+            conn.execute("DELETE FROM meta WHERE name = 'seal_sender'")
+            if seal_sender is not None:
+                conn.execute("INSERT INTO meta VALUES ('seal_sender', ?)", (seal_sender,))
         self._node_id = node_id
+
+    @property
+    def seal_sender(self) -> str | None:
+        """The sender id this file's node seals datagrams as (`claim_node_id`): its node
+        id unless the claim gave another; None for a file no node has claimed yet."""
+        if self._node_id is None:
+            return None
+        conn = self._open_conn()
+        with self._errors("reading the seal sender"):
+            row = conn.execute("SELECT value FROM meta WHERE name = 'seal_sender'").fetchone()
+        if row is None:
+            return self._node_id
+        try:
+            return check_node_id(row[0])
+        except ValidationError as exc:
+            raise self._corrupt("seal_sender", exc) from None
 
     def take_new_node_id(self, node_id: str) -> None:
         """Give the file to a new node id, keeping every record and all knowledge.
@@ -215,6 +250,7 @@ class SqliteStorage:
                 "INSERT OR REPLACE INTO meta VALUES (?, ?)",
                 [("node_id", node_id), ("seal_mark", "1"), ("epoch", 0), ("running", 0)],
             )
+            conn.execute("DELETE FROM meta WHERE name = 'seal_sender'")
         self._node_id = node_id
 
     # -- the nonce mark ------------------------------------------------------------------
