@@ -45,7 +45,14 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from live_nodes import ChildProcess, make_node, percentile, private_group, run_parent  # noqa: E402
+from live_nodes import (  # noqa: E402
+    ChildProcess,
+    make_node,
+    make_team,
+    percentile,
+    private_group,
+    run_parent,
+)
 
 TOPIC = "bench"
 
@@ -446,6 +453,43 @@ def ping_pong(
         return result_of(ping, timeout), result_of(echo, 30)
 
 
+def signature_costs(credential_file: Path, rounds: int = 2000) -> dict[str, float]:
+    """The median cost of signing and of checking one record as the nodes do it: a ping's
+    `signing_bytes`, the member's Ed25519 key (`cryptography`)."""
+    from wmds.core.codec import signing_bytes
+    from wmds.core.dot import Dot
+    from wmds.core.record import Record
+    from wmds.core.vclock import VersionVector
+    from wmds.security.authority import verify_signature
+    from wmds.security.team_dir import load_credential
+
+    credential = load_credential(credential_file)
+    record = Record(
+        TOPIC,
+        "/ping",
+        {"i": 1, "t": time.monotonic_ns()},
+        Dot(credential.member, 1),
+        VersionVector(),
+    )
+    payload = signing_bytes(record)
+    sign, verify = [], []
+    signature = b""
+    for _ in range(rounds):
+        t0 = time.perf_counter_ns()
+        signature = credential.sign(signing_bytes(record))
+        t1 = time.perf_counter_ns()
+        ok = verify_signature(credential.public_key, signing_bytes(record), signature)
+        t2 = time.perf_counter_ns()
+        assert ok
+        sign.append((t1 - t0) / 1000)
+        verify.append((t2 - t1) / 1000)
+    assert len(signature) == 64 and payload
+    return {
+        "sign_us_per_record": round(statistics.median(sign), 1),
+        "verify_us_per_record": round(statistics.median(verify), 1),
+    }
+
+
 def private_net() -> list[str]:
     group, port = private_group()
     return ["--group", group, "--port", str(port)]
@@ -468,6 +512,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             resolved = resolve_team_key(None, False, {"WMDS_CONFIG_DIR": str(config_dir)})
             assert resolved.path is not None
             common += ["--team-key", str(resolved.path)]
+        signed = not args.unsigned
+        if signed:  # every node a member of a team with an authority: signed, checked
+            names = ["echo", "ping", *(f"idle{i}-{k}" for i in range(2) for k in range(5))]
+            make_team(tmp / "team", names)
+            common += ["--team-dir", str(tmp / "team")]
+            costs = signature_costs(tmp / "team" / "members" / "ping.cred")
         load = ["--samples", str(samples), "--rate", str(rate), "--count", str(count)]
 
         log(f"ours: latency ({samples} pings at {rate:.0f}/s), then ingest of {count}")
@@ -530,6 +580,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out["idle_nodes"] = len(per_node)
     out["idle_seconds"] = round(idles[0]["seconds"], 1)
     out["sealed"] = bool(ours["sealed"]) and all(r["sealed"] for r in idles)
+    out["signed"] = signed
+    if signed:
+        out.update(costs)
     out["quick"] = quick
     out["sync"] = args.sync
     out["method"] = (
@@ -544,6 +597,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         " idle = mean bytes_sent/s of 10 nodes in 2 processes, beacon 1 s, after discovery;"
         " ours on 127.0.0.1 with a private multicast group, "
         + ("sealed with TeamSealer (team key)" if out["sealed"] else "INSECURE (PlainSealer)")
+        + (
+            "; every record signed (Ed25519) and checked by its receiver (members of a team"
+            " with an authority); sign_us/verify_us_per_record: the median of 2000 signatures"
+            " and checks of a ping record's signing bytes in this process"
+            if signed
+            else "; records unsigned (--unsigned: the development mode)"
+        )
         + "; zenoh peer mode, tcp/127.0.0.1, scouting off"
     )
     return out
@@ -559,9 +619,14 @@ def main(argv: list[str] | None = None) -> int:
         default="full",
         help="our nodes' SQLite durability (as `wmds run --sync`; default full: fsync per write)",
     )
+    parser.add_argument(
+        "--unsigned",
+        action="store_true",
+        help="our nodes without member credentials (the development mode: no signatures)",
+    )
     parser.add_argument("--batch", type=int, default=500, help="put_many batch size (ours)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
-    for option in ("--data", "--group", "--team-key"):
+    for option in ("--data", "--group", "--team-key", "--team-dir"):
         parser.add_argument(option, help=argparse.SUPPRESS)
     for option in ("--port", "--zport", "--samples", "--count", "--nodes", "--total", "--index"):
         parser.add_argument(option, type=int, default=0, help=argparse.SUPPRESS)

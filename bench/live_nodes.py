@@ -46,8 +46,17 @@ def make_node(args: argparse.Namespace, name: str, data_dir: Path) -> Any:
         def sealer(node_id: str, path: Path) -> Any:
             return make_sealer(resolved, node_id, path)
 
+    credential = rules = None
+    team_dir = getattr(args, "team_dir", None)
+    if team_dir:  # a signed team: the member credential `name` of the team directory
+        from wmds.security.team_dir import load_credential
+        from wmds.services.rules import team_rules
+
+        credential = load_credential(Path(team_dir) / "members" / f"{name}.cred")
+        rules = team_rules
     config = NodeConfig(
         name=name,
+        role=credential.role if credential is not None else "",
         data_dir=data_dir,
         iface=IFACE,
         group=args.group,
@@ -55,8 +64,20 @@ def make_node(args: argparse.Namespace, name: str, data_dir: Path) -> Any:
         sealer=sealer,
         beacon_interval=1.0,
         synchronous="NORMAL" if getattr(args, "sync", "full") == "normal" else "FULL",
+        credential=credential,
+        rules=rules,
     )
     return Node(config)
+
+
+def make_team(directory: Path, names: list[str], role: str = "operator") -> None:
+    """A team in `directory` (`wmds team init`) with a member credential for each name."""
+    from wmds.aio.config import new_node_id
+    from wmds.security.team_dir import add_member, init_team
+
+    init_team(directory)
+    for name in names:
+        add_member(directory, name, role, new_node_id(name), issued_ms=int(time.time() * 1000))
 
 
 class ChildProcess:

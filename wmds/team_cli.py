@@ -1,4 +1,4 @@
-"""`wmds team`: the team authority's commands, `init`, `add`, `list` and `revoke`.
+"""`wmds team`: the team authority's commands, `init`, `add`, `list`, `revoke`, `publish`.
 
 `wmds.cli` registers them (`add_team_commands`); the files and the cryptography are
 `wmds.security.team_dir` and `wmds.security.authority`. This layer adds what those leave to
@@ -177,8 +177,8 @@ def add_team_commands(commands: Any) -> None:
         " id, and '<member id>.<epoch>' after an unclean stop), the last counter of its"
         " records that stays valid; all it wrote beyond, and under any other origin of"
         " its, is refused. Without --cut nothing it wrote stays valid. The file does nothing"
-        " by itself: the revocation takes effect once a node of the team publishes it to the"
-        " `team` topic (docs/user-guide.md, 'Setting up a team').",
+        " by itself: the revocation takes effect once a member's node publishes it to the"
+        " `team` topic (`wmds team publish`; docs/user-guide.md, 'Setting up a team').",
     )
     revoke.add_argument("dir", metavar="DIR", help="the team directory")
     revoke.add_argument("name", metavar="NAME", type=_member_name, help="the member to revoke")
@@ -197,6 +197,24 @@ def add_team_commands(commands: Any) -> None:
         help="replace an existing revocation file (one already published stays in force)",
     )
     revoke.set_defaults(handler=cmd_team_revoke)
+
+    from wmds.cli import NODE_HELP  # here: wmds.cli imports this module
+
+    publish = subs.add_parser(
+        "publish",
+        help="publish revocations to the team through a member's running node",
+        description="Put the revocations of DIR (all, or those of the NAMEs) in the `team`"
+        " topic of a running node (--node), from where every node of the team learns them"
+        " and refuses the revoked members' records beyond their cut. The node must run with"
+        " a member credential of the team (`wmds run --credential`): the team takes no"
+        " write of a node without one. Publishing again is harmless.",
+    )
+    publish.add_argument("dir", metavar="DIR", help="the team directory")
+    publish.add_argument(
+        "names", metavar="NAME", nargs="*", type=_member_name, help="members (default: all revoked)"
+    )
+    publish.add_argument("--node", metavar="URL|DIR", help=NODE_HELP)
+    publish.set_defaults(handler=cmd_team_publish)
 
 
 # -- the commands ------------------------------------------------------------------------------
@@ -325,7 +343,50 @@ def cmd_team_revoke(args: argparse.Namespace) -> int:
     valid = "records kept valid: " + ", ".join(kept) if kept else "none of its records stay valid"
     print(
         f"revoked {args.name} ({revocation.member}): wrote {revocation_path(args.dir, args.name)}"
-        f" ({valid}). It takes effect once a node of the team publishes it",
+        f" ({valid}). It takes effect once a member's node publishes it: wmds team publish"
+        f" {args.dir} --node NODE",
         flush=True,
     )
+    return EXIT_OK
+
+
+def cmd_team_publish(args: argparse.Namespace) -> int:
+    from wmds.api.paths import API_PREFIX, item_path
+    from wmds.api.values import to_json
+    from wmds.cli import Client, node_target
+    from wmds.security.authority import revocation_key, revocation_value
+    from wmds.security.team_dir import list_members
+
+    entries = [entry for entry in list_members(args.dir) if entry.revocation is not None]
+    if args.names:
+        by_name = {entry.name: entry for entry in entries}
+        missing = [name for name in args.names if name not in by_name]
+        if missing:
+            raise CommandError(f"no revocation of {', '.join(missing)} in {args.dir}")
+        entries = [by_name[name] for name in args.names]
+    if not entries:
+        raise CommandError(f"no revocation in {args.dir} (wmds team revoke {args.dir} NAME)")
+    with Client(node_target(args.node)) as client:
+        info = client.request("GET", f"{API_PREFIX}/node")
+        member = info.get("member")
+        if not member:
+            raise CommandError(
+                f"the node at {client.url} runs without a member credential: the team takes"
+                " none of its writes; publish through a member's node (wmds run --credential)"
+            )
+        for entry in entries:
+            revocation = entry.revocation
+            assert revocation is not None
+            if member.get("team") != revocation.team:
+                raise CommandError(
+                    f"the node at {client.url} is a member of team {member.get('team')}, not"
+                    f" of {revocation.team} (the team of {args.dir})"
+                )
+            path = item_path("team", revocation_key(revocation.member))
+            client.request("PUT", path, to_json(revocation_value(revocation)))
+            print(
+                f"published the revocation of {entry.name} ({revocation.member}) through"
+                f" {member.get('name')} at {client.url}",
+                flush=True,
+            )
     return EXIT_OK

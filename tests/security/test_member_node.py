@@ -218,3 +218,34 @@ def test_a_name_or_role_other_than_the_credential_s_is_refused(
         node_config(net, tmp_path, "boss", role="commander", credential=team["commander"])
     with pytest.raises(NodeError, match="not its credential's"):
         node_config(net, tmp_path, "commander", role="analyst", credential=team["commander"])
+
+
+async def test_wmds_team_publish_sends_a_revocation_through_a_member_s_node(
+    make: Make, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from wmds.api import RestServer
+    from wmds.cli import main
+    from wmds.security.authority import revocation_key
+    from wmds.security.team_dir import revoke_member
+
+    directory = tmp_path / "team"
+    init_team(directory)
+    commander_credential = add_member(
+        directory, "commander", "commander", "cmd-ab0001", issued_ms=1
+    )
+    analyst = add_member(directory, "analyst", "analyst", "analyst-ab0002", issued_ms=1)
+    stranger = await make("stranger", None)
+    commander = await make("commander", commander_credential)
+    monkeypatch.setenv("WMDS_TOKEN", TOKEN)
+    assert await asyncio.to_thread(main, ["team", "publish", str(directory), "--node", "x"]) == 1
+    revoke_member(directory, "analyst", issued_ms=2)
+    async with RestServer(create_app(stranger, token=TOKEN), "127.0.0.1", 0) as server:
+        refused = ["team", "publish", str(directory), "--node", server.url]
+        assert await asyncio.to_thread(main, refused) == 1  # no member: nothing published
+    assert stranger.topic("team").get(revocation_key(analyst.member)) is None
+    async with RestServer(create_app(commander, token=TOKEN), "127.0.0.1", 0) as server:
+        published = ["team", "publish", str(directory), "analyst", "--node", server.url]
+        assert await asyncio.to_thread(main, published) == 0
+    assert commander.topic("team").get(revocation_key(analyst.member)) is not None
+    policy = commander.policy
+    assert policy is not None and policy.revoked(analyst.member)
