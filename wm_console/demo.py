@@ -5,10 +5,28 @@ surveillance robot as separate processes, each with its own node and data direct
 `wm-console --role commander` in this terminal. Quitting the console (or SIGTERM / SIGHUP of this
 launcher) stops the robots it started: nothing is left running. State is kept in one data
 directory (default ``.demo`` in the current directory), so the demo can be run again and goes on
-where it stopped; ``--reset`` starts from an empty world model.
+where it stopped; ``--reset`` starts from an empty world model, keeping the team.
 
-The team key is ``DATA/team.key`` (made on first use); the robots and the console share it, and
-other terminals join with ``--team-key DATA/team.key`` (see the README).
+The demo's team has an authority (docs/security.md, section 6), made by the launcher itself the
+first time, as `wmds team init` and `wmds team add` would make it:
+
+    DATA/team/authority.key          the authority (only the launcher uses it)
+    DATA/team/team.key               the datagram key every member holds
+    DATA/team/members/NAME.cred      one credential per member: mapper, surveyor (robots),
+                                     commander, operator-1 (the mapper's), operator-2 (the
+                                     surveyor's), analyst
+    DATA/nodes/NAME/                 each member's node data directory
+    DATA/NAME.log                    the robots' logs
+
+Every process it starts runs with its member's credential (``--credential``), so it signs its
+writes and checks everyone's. Other terminals join as the other members with
+``wm-console --role ROLE --credential DATA/team/members/NAME.cred --data DATA/nodes/NAME``: the
+launcher prints these lines, and the README has them.
+
+A data directory of an older demo (``DATA/team.key`` and node directories ``DATA/NAME`` of
+nodes without credentials) is migrated on the first run, with one line saying so: its team key
+becomes the team's (``DATA/team/team.key``), and its node directories, written by nodes that
+are no members (a member's node takes no unsigned record), are moved to ``DATA/old/``.
 """
 
 from __future__ import annotations
@@ -18,39 +36,77 @@ import contextlib
 import os
 import shutil
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 
 from wmds.node_options import add_network_options
 
 STOP_WAIT = 5.0  # s a robot is given to stop on SIGTERM before it is killed
-ROBOTS = (("mapper", "mapper", ("--explore",)), ("surveyor", "surveyor", ()))
+TEAM_DIR = "team"  # DATA/team: the demo's team directory (authority, team key, members)
+NODES_DIR = "nodes"  # DATA/nodes/NAME: the members' node data directories
+OLD_DIR = "old"  # DATA/old/...: node directories the members cannot use, moved aside
+AUTHORITY = "authority.key"
+NODE_DB = "node.db"  # a node data directory's store (wmds.storage)
+NETWORK_DEFAULTS = {"iface": "127.0.0.1", "group": "239.255.70.70", "port": 47070}
+
+
+@dataclass(frozen=True)
+class DemoMember:
+    name: str
+    role: str
+    robot: str = ""  # an operator's robot: the name of a member of role robot
+
+
+# Robots first: an operator's certificate names its robot's member id.
+MEMBERS = (
+    DemoMember("mapper", "robot"),
+    DemoMember("surveyor", "robot"),
+    DemoMember("commander", "commander"),
+    DemoMember("operator-1", "operator", "mapper"),
+    DemoMember("operator-2", "operator", "surveyor"),
+    DemoMember("analyst", "analyst"),
+)
+ROBOTS = (("mapper", "mapper", ("--explore",)), ("surveyor", "surveyor", ()))  # kind, name, args
+CONSOLE_MEMBER = {"commander": "commander", "operator": "operator-1", "analyst": "analyst"}
+
+
+class DemoError(Exception):
+    """The demo cannot start (one line, no traceback)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="wm-demo",
-        description="Run the simulated team: two robot processes and the commander's console.",
+        description="Run the simulated team: two robot processes and the commander's console,"
+        " each its own member of the demo's team (made on first use: DATA/team holds its"
+        " authority key, team key and every member's credential).",
     )
     parser.add_argument(
         "--data",
         default=".demo",
         metavar="DIR",
-        help="where the demo keeps its state: team key, one data directory per node, robot"
-        " logs (default ./.demo)",
+        help="where the demo keeps its state: the team (DATA/team), one data directory per"
+        " member's node (DATA/nodes), the robots' logs (default ./.demo)",
     )
     parser.add_argument(
-        "--reset", action="store_true", help="forget the previous run's world model first"
+        "--reset",
+        action="store_true",
+        help="start from an empty world model: delete every node's data (DATA/nodes, and"
+        " DATA/old), and the robots' logs; the team (DATA/team: keys and credentials) is"
+        " kept, so consoles of other terminals stay members",
     )
     parser.add_argument(
         "--role",
         default="commander",
-        choices=("commander", "operator", "analyst"),
-        help="the console to open here (default commander)",
+        choices=tuple(CONSOLE_MEMBER),
+        help="the console to open here (default commander; operator: operator-1, who"
+        " commands the mapper)",
     )
     add_network_options(parser)  # the radio's address as --iface lets other machines join
     parser.add_argument(
@@ -61,50 +117,264 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def team_key(data: Path) -> Path:
-    """The demo's team key, made on first use."""
-    path = data / "team.key"
-    if not path.exists():
-        from wmds.security import generate_key_file
+def say(message: str) -> None:
+    print(f"wm-demo: {message}", file=sys.stderr, flush=True)
 
-        generate_key_file(path)
-    return path
+
+# -- the team ----------------------------------------------------------------------------------
+
+
+def team_dir(data: Path) -> Path:
+    return data / TEAM_DIR
+
+
+def credential_file(data: Path, name: str) -> Path:
+    return team_dir(data) / "members" / f"{name}.cred"
+
+
+def node_dir(data: Path, name: str) -> Path:
+    return data / NODES_DIR / name
+
+
+def ensure_team(data: Path) -> dict[str, str]:
+    """Make the demo's team in DATA/team, or complete it (a credential missing): its
+    members' ids by name. `DemoError` when the directory holds a team that is not usable."""
+    from wmds.aio.config import new_node_id
+    from wmds.core.errors import WmdsError
+    from wmds.security.team_dir import (
+        add_member,
+        authority_path,
+        credential_path,
+        init_team,
+        list_members,
+        load_authority,
+    )
+
+    directory = team_dir(data)
+    made: list[str] = []
+    try:
+        if authority_path(directory).exists():
+            authority = load_authority(directory)
+            new_team = False
+        elif any((directory / "members").glob("*.cred")):
+            raise DemoError(f"it holds member credentials but no authority key ({AUTHORITY})")
+        else:
+            authority = init_team(directory).authority
+            new_team = True
+        entries = {entry.name: entry for entry in list_members(directory, authority)}
+        ids: dict[str, str] = {}
+        for member in MEMBERS:
+            entry = entries.get(member.name)
+            if entry is not None and entry.credential is None and entry.credential_path.exists():
+                raise DemoError(f"member {member.name}: {entry.error}")
+            if entry is not None and entry.credential is not None:
+                ids[member.name] = entry.member
+                continue
+            robot = ids[member.robot] if member.robot else ""
+            credential = add_member(
+                directory,
+                member.name,
+                member.role,
+                new_node_id(member.name),
+                robot=robot,
+                issued_ms=time.time_ns() // 1_000_000,
+            )
+            ids[member.name] = credential.member
+            made.append(member.name)
+        for member in MEMBERS:
+            entry = entries.get(member.name)
+            if entry is None or entry.credential is None:
+                continue
+            if entry.role != member.role or (member.robot and entry.robot != ids[member.robot]):
+                bound = f" bound to {member.robot}" if member.robot else ""
+                article = "an" if member.role[0] in "aeiou" else "a"
+                raise DemoError(
+                    f"{credential_path(directory, member.name)} is not the demo's"
+                    f" {member.name} ({article} {member.role}{bound})"
+                )
+            if entry.revoked:
+                say(f"note: member {member.name} is revoked: the team refuses its writes")
+    except DemoError as exc:
+        raise DemoError(f"{directory}: {exc}; move {directory} away for a new team") from None
+    except (WmdsError, OSError) as exc:
+        raise DemoError(f"{exc}; move {directory} away for a new team") from None
+    if new_team:
+        say(
+            f"made the demo's team {authority.team_id} in {directory}: its authority key,"
+            f" team key and a credential for each member ({', '.join(made)})"
+        )
+    elif made:
+        say(f"issued the missing credentials of {', '.join(made)} in {directory / 'members'}")
+    return ids
+
+
+# -- data directories --------------------------------------------------------------------------
+
+
+def stored_node_id(directory: Path) -> str | None:
+    """The node id the store in `directory` belongs to; None when there is no store, it
+    is not readable now (a node has it open) or it names no node."""
+    path = directory / NODE_DB
+    if not path.is_file():
+        return None
+    try:
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=0.2)
+    except sqlite3.Error:
+        return None
+    try:
+        row = conn.execute("SELECT value FROM meta WHERE name = 'node_id'").fetchone()
+    except sqlite3.Error:
+        return None
+    finally:
+        conn.close()
+    return row[0] if row and isinstance(row[0], str) else None
+
+
+def move_aside(source: Path, data: Path, name: str) -> Path:
+    """Move `source` to DATA/old/NAME (NAME-2, ... if taken); the new path."""
+    old = data / OLD_DIR
+    old.mkdir(mode=0o700, exist_ok=True)
+    target = old / name
+    number = 2
+    while target.exists():
+        target = old / f"{name}-{number}"
+        number += 1
+    source.rename(target)
+    return target
+
+
+def migrate_old_layout(data: Path) -> None:
+    """Bring a data directory of the demo before credentials (DATA/team.key, node
+    directories DATA/NAME) to this layout, saying what was done in one line."""
+    old_key = data / "team.key"
+    skip = {TEAM_DIR, NODES_DIR, OLD_DIR}
+    node_dirs = sorted(
+        p for p in data.iterdir() if p.is_dir() and p.name not in skip and (p / NODE_DB).exists()
+    )
+    if not old_key.exists() and not node_dirs:
+        return
+    done: list[str] = []
+    if old_key.exists():
+        directory = team_dir(data)
+        new_key = directory / "team.key"
+        if new_key.exists():
+            done.append(f"its team key moved to {move_aside(old_key, data, 'team.key')}")
+        else:
+            directory.mkdir(mode=0o700, exist_ok=True)
+            old_key.rename(new_key)  # kept: terminals with the old key still hear the team
+            done.append(f"its team key is now the team's, {new_key}")
+    moved = [move_aside(p, data, p.name).name for p in node_dirs]
+    if moved:
+        done.append(
+            f"the data of its nodes ({', '.join(moved)}), written without credentials and so"
+            f" never taken by a member, moved to {data / OLD_DIR} (delete it when done)"
+        )
+    say(f"{data} was made by the demo before team credentials: {'; '.join(done)}")
+
+
+def check_node_dirs(data: Path, ids: dict[str, str]) -> None:
+    """Move aside a member's node directory that holds another node's store (a node refuses
+    it: "holds node X, not member Y"), e.g. after DATA/team was made anew."""
+    for name, member in ids.items():
+        directory = node_dir(data, name)
+        owner = stored_node_id(directory)
+        if owner is not None and owner != member:
+            target = move_aside(directory, data, owner)
+            say(
+                f"{directory} held node {owner}, not member {name} ({member}) of the team:"
+                f" moved to {target}; {name} starts with an empty store"
+            )
+
+
+def reset(data: Path) -> None:
+    """Forget the world model: every node's data and the robots' logs; the team stays."""
+    removed = []
+    for directory in (data / NODES_DIR, data / OLD_DIR):
+        if directory.exists():
+            shutil.rmtree(directory)
+            removed.append(directory.name)
+    for log in sorted(data.glob("*.log")):
+        log.unlink()
+        removed.append(log.name)
+    if removed:
+        kept = team_dir(data)
+        say(f"reset: removed {', '.join(removed)} from {data}; the team in {kept} is kept")
+
+
+def prepare(data: Path, do_reset: bool) -> dict[str, str]:
+    """The demo's data directory, ready: migrated, reset if asked, the team made, the
+    members' node directories usable. The members' ids by name."""
+    try:
+        data.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if not data.is_dir():
+            raise DemoError(f"{data} is not a directory")
+        migrate_old_layout(data)
+        if do_reset:
+            reset(data)
+        ids = ensure_team(data)
+        check_node_dirs(data, ids)
+        (data / NODES_DIR).mkdir(mode=0o700, exist_ok=True)
+    except OSError as exc:
+        raise DemoError(f"cannot prepare {data}: {exc.strerror or exc}") from None
+    return ids
+
+
+# -- the processes -----------------------------------------------------------------------------
+
+
+def member_options(data: Path, name: str) -> list[str]:
+    """What a member's node is started with: its credential, data directory and team key
+    (named, so that a $WMDS_TEAM_KEY_FILE of this shell does not change the demo's)."""
+    return [
+        "--credential",
+        str(credential_file(data, name)),
+        "--data",
+        str(node_dir(data, name)),
+        "--team-key",
+        str(team_dir(data) / "team.key"),
+    ]
 
 
 def robot_command(
-    kind: str, name: str, extra: Sequence[str], data: Path, key: Path, net: Sequence[str]
+    kind: str, name: str, extra: Sequence[str], data: Path, net: Sequence[str]
 ) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "wm_robots",
-        kind,
-        "--name",
-        name,
-        "--data",
-        str(data / name),
-        "--team-key",
-        str(key),
-        *net,
-        *extra,
-    ]
+    return [sys.executable, "-m", "wm_robots", kind, *member_options(data, name), *net, *extra]
 
 
-def console_command(role: str, data: Path, key: Path, net: Sequence[str]) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "wm_console",
-        "--role",
-        role,
-        "--name",
-        role,
-        "--data",
-        str(data / role),
-        "--team-key",
-        str(key),
-        *net,
+def console_command(role: str, data: Path, net: Sequence[str]) -> list[str]:
+    name = CONSOLE_MEMBER[role]
+    return [sys.executable, "-m", "wm_console", "--role", role, *member_options(data, name), *net]
+
+
+def network_args(args: argparse.Namespace) -> list[str]:
+    return ["--group", args.group, "--port", str(args.port), "--iface", args.iface]
+
+
+def join_hints(data: Path, args: argparse.Namespace, here: str | None) -> list[str]:
+    """How the members without a process here join, one command each."""
+    exe = Path(sys.executable).parent / "wm-console"
+    command = "wm-console"
+    if exe.exists():
+        with contextlib.suppress(ValueError):
+            command = str(exe.relative_to(Path.cwd()))
+    net = [
+        f"--{option} {getattr(args, option)}"
+        for option, default in NETWORK_DEFAULTS.items()
+        if getattr(args, option) != default
     ]
+    lines = []
+    for member in MEMBERS:
+        if member.role == "robot" or member.name == here:
+            continue
+        parts = [
+            command,
+            f"--role {member.role}",
+            f"--credential {credential_file(data, member.name)}",
+            f"--data {node_dir(data, member.name)}",
+            *net,
+        ]
+        lines.append(" ".join(parts))
+    return lines
 
 
 def stop_all(procs: Sequence[subprocess.Popen[bytes]]) -> None:
@@ -123,7 +393,7 @@ def stop_all(procs: Sequence[subprocess.Popen[bytes]]) -> None:
 
 
 @contextlib.contextmanager
-def robots(data: Path, key: Path, net: Sequence[str]) -> Iterator[list[subprocess.Popen[bytes]]]:
+def robots(data: Path, net: Sequence[str]) -> Iterator[list[subprocess.Popen[bytes]]]:
     """The robot processes, logging to DATA/NAME.log, stopped on leaving."""
     procs: list[subprocess.Popen[bytes]] = []
     try:
@@ -131,7 +401,7 @@ def robots(data: Path, key: Path, net: Sequence[str]) -> Iterator[list[subproces
             log = (data / f"{name}.log").open("ab")
             procs.append(
                 subprocess.Popen(
-                    robot_command(kind, name, extra, data, key, net),
+                    robot_command(kind, name, extra, data, net),
                     stdin=subprocess.DEVNULL,
                     stdout=log,
                     stderr=log,
@@ -139,58 +409,68 @@ def robots(data: Path, key: Path, net: Sequence[str]) -> Iterator[list[subproces
                 )
             )
             log.close()
-            print(
-                f"wm-demo: {name} started (pid {procs[-1].pid}, log {data / name}.log)",
-                file=sys.stderr,
-                flush=True,
-            )
+            say(f"{name} started (pid {procs[-1].pid}, log {data / name}.log)")
         yield procs
     finally:
         stop_all(procs)
 
 
+def report_failed(procs: Sequence[subprocess.Popen[bytes]], data: Path) -> bool:
+    """Say which robots stopped by themselves with an error (and the last line of their
+    log); True if any did."""
+    failed = False
+    for (_, name, _), proc in zip(ROBOTS, procs, strict=True):
+        if proc.returncode:
+            failed = True
+            log = data / f"{name}.log"
+            lines = log.read_text(errors="replace").splitlines() if log.exists() else []
+            last = f": {lines[-1]}" if lines else ""
+            say(f"{name} stopped (exit {proc.returncode}){last} (log {log})")
+    return failed
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     data = Path(args.data).expanduser()
-    if args.reset and data.exists():
-        key = data / "team.key"
-        keep = key.read_bytes() if key.exists() else None
-        shutil.rmtree(data)
-        if keep is not None:  # teammates in other terminals keep the same key
-            data.mkdir(parents=True)
-            fd = os.open(key, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "wb") as file:
-                file.write(keep)
-    data.mkdir(parents=True, exist_ok=True)
-    key = team_key(data)
+    try:
+        prepare(data, args.reset)
+    except DemoError as exc:
+        say(f"error: {exc}")
+        return 1
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         raise SystemExit(128 + signum)
 
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, on_signal)
-    print(f"wm-demo: state in {data}, team key {key}", file=sys.stderr, flush=True)
-    net = ["--group", args.group, "--port", str(args.port), "--iface", args.iface]
-    with robots(data, key, net) as procs:
+    here = None if args.no_console else CONSOLE_MEMBER[args.role]
+    say(f"state in {data}, team {team_dir(data)} (team key {team_dir(data) / 'team.key'})")
+    where = "" if data.is_absolute() else " (from this directory)"
+    say(f"the other members join from other terminals{where}:")
+    for line in join_hints(data, args, here):
+        print(f"  {line}", file=sys.stderr, flush=True)
+    net = network_args(args)
+    with robots(data, net) as procs:
         if args.no_console:
-            print("wm-demo: robots running; Ctrl-C stops them", file=sys.stderr, flush=True)
+            say("robots running; Ctrl-C stops them")
             try:
                 while all(proc.poll() is None for proc in procs):
                     time.sleep(0.5)
             except KeyboardInterrupt:
                 return 0
-            failed = [p for p in procs if p.returncode]
-            for proc in failed:
-                print(f"wm-demo: a robot stopped (exit {proc.returncode}); see the logs in {data}")
-            return 1 if failed else 0
-        console = subprocess.Popen(console_command(args.role, data, key, net))
+            return 1 if report_failed(procs, data) else 0
+        console = subprocess.Popen(console_command(args.role, data, net))
         try:
-            return console.wait()
+            code = console.wait()
         except KeyboardInterrupt:
-            return console.wait()
+            code = console.wait()
         finally:
             if console.poll() is None:
                 stop_all([console])
+        for proc in procs:
+            proc.poll()
+        report_failed(procs, data)
+        return code
 
 
 if __name__ == "__main__":

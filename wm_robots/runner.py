@@ -8,7 +8,11 @@ ticks that could not be run in time are skipped rather than bunched). Per tick i
 1. reads this robot's inputs from the local store: the latest command (``commands``
    ``/robots/<node id>/command``; a command is handled once, by its id) and the teleoperation
    velocity (``teleop`` ``/robots/<node id>/velocity``; its age is the time since this node
-   received the latest version, so a robot stops when commands stop arriving),
+   received the latest version, so a robot stops when commands stop arriving); both are
+   obeyed only from their verified writer's authority (`wm_robots.authority`: a command from
+   the operator bound to this robot or the commander, a velocity from the bound operator; a
+   refused command is acked ``refused`` with the reason, a refused velocity ignored; in the
+   development mode, no credential, everyone is obeyed),
 2. steps the simulator with the previous command, senses (odometry, lidar) and ticks the agent,
 3. writes what operators see: acks (``/robots/<id>/ack``, state ``refused`` with a reason for
    bad commands), its status (``/robots/<id>/status``, on change, at most `status_hz`), its
@@ -52,11 +56,12 @@ from wm_robots.agent import (
     SurveyorOutput,
     SurveyorState,
 )
+from wm_robots.authority import Writer, may_command, may_teleoperate
 from wm_robots.kinematics import Pose
 from wm_robots.sim import RobotSim
 from wm_robots.world import World, spawn_pose
 from wmds.aio import Node
-from wmds.core.record import Entry
+from wmds.core.record import Entry, Record
 from wmds.services import ontology as o
 from wmds.services.grid import GridMeta, GridPublisher, GridSubscriber, GridUpdate, OccupancyGrid
 from wmds.services.jaus import Code, LocalComponent, TransportService
@@ -95,7 +100,9 @@ class RunnerConfig:
 class LoopStats:
     """What the loop did: ticks run, overruns (ticks that ended after the next one was due),
     ticks skipped (whole periods lost to an overrun), the longest tick and the total time spent
-    in ticks (s, loop time), and counts of snapshots, map publications, commands, refusals."""
+    in ticks (s, loop time), and counts of snapshots, map publications, commands, refusals
+    (acks ``refused``), and commands and velocities not obeyed for their writer
+    (`wm_robots.authority`)."""
 
     ticks: int = 0
     overruns: int = 0
@@ -106,6 +113,7 @@ class LoopStats:
     map_publishes: int = 0
     commands: int = 0
     refused: int = 0
+    unauthorized: int = 0
 
 
 @dataclass(slots=True)
@@ -169,10 +177,12 @@ class RobotRunner(ABC):
         self._transport: TransportService | None = None
         self._component: LocalComponent | None = None
         self._pending: _Pending | None = None
-        self._command_dot: object = None
+        self._command_dot: object = None  # the version of the command last obeyed
+        self._command_dots: frozenset[object] = frozenset()  # every version already judged
         self._velocity_dot: object = None
         self._velocity: o.Velocity | None = None
         self._velocity_at = -math.inf  # loop time the latest velocity was received
+        self._teleop_refusal: str | None = None  # the latest velocity's, logged once
         self._last_location = -math.inf
         self._last_status = -math.inf
         self._status_sent: tuple[Any, ...] | None = None
@@ -214,12 +224,15 @@ class RobotRunner(ABC):
             robot_kind=self.kind,
             jaus_id=str(self.jaus_transport),
         )
-        # A command acknowledged before a restart is done: do not run it again.
-        command = self._read_command()
-        ack = self.wm.ack_of(self.robot_id) if command is not None else None
-        if command is not None and ack is not None and ack.command_id == command.id:
-            entry = self.wm.get(o.COMMANDS, o.command_key(self.robot_id))
-            self._command_dot = _dot(entry)
+        # A command acknowledged before a restart is done: do not run (or refuse) it again.
+        entry = self.wm.get(o.COMMANDS, o.command_key(self.robot_id))
+        ack = self.wm.ack_of(self.robot_id) if entry is not None else None
+        if entry is not None and ack is not None:
+            ids = {c.id for c in map(self._parse_command, entry.versions) if c is not None}
+            if ack.command_id in ids:
+                self._command_dots = frozenset(r.dot for r in entry.versions)
+                obeyed = self._obeyed_command(entry)
+                self._command_dot = None if obeyed is None else obeyed[0].dot
         entry = self.wm.get(o.TELEOP, o.velocity_key(self.robot_id))
         self._velocity_dot = _dot(entry)  # an old velocity is old: age infinite
 
@@ -307,36 +320,85 @@ class RobotRunner(ABC):
 
     # -- inputs ----------------------------------------------------------------------------
 
-    def _read_command(self) -> o.RobotCommand | None:
+    def _parse_command(self, record: Record) -> o.RobotCommand | None:
+        if record.value is None:
+            return None
         try:
-            return self.wm.command(self.robot_id)
+            command = o.parse(o.COMMANDS, record.key, record.value)
         except o.OntologyError as exc:
             log.warning("ignoring a malformed command: %s", exc)
             return None
+        return command if isinstance(command, o.RobotCommand) else None
 
     def _read_inputs(self, wall: float) -> None:
         entry = self.wm.get(o.COMMANDS, o.command_key(self.robot_id))
-        dot = _dot(entry)
-        if dot is not None and dot != self._command_dot:
-            self._command_dot = dot
-            command = self._read_command()
-            if command is not None:
-                self.stats.commands += 1
-                self._pending = _Pending(command, self.now)
-                log.info("command %s %s", command.kind, command.id)
-                self.handle_command(self._pending)
+        if entry is not None and self._command_dots != {r.dot for r in entry.versions}:
+            self._read_command(entry)
         entry = self.wm.get(o.TELEOP, o.velocity_key(self.robot_id))
         dot = _dot(entry)
-        if dot is not None and dot != self._velocity_dot:
+        if entry is not None and dot != self._velocity_dot:
             self._velocity_dot = dot
-            try:
-                self._velocity = self.wm.velocity(self.robot_id)
-            except o.OntologyError as exc:
-                log.warning("ignoring a malformed velocity: %s", exc)
-                self._velocity = None
-            if self._velocity is not None:
-                self._velocity_at = wall
-                self.on_velocity(self._velocity)
+            writer, robot = self._authority()
+            refusal = may_teleoperate(writer(entry.winner), robot)
+            if refusal is not None:  # ignored: the latest obeyed velocity ages and times out
+                self.stats.unauthorized += 1
+                if refusal != self._teleop_refusal:
+                    log.warning("ignoring teleoperation: %s", refusal)
+                self._teleop_refusal = refusal
+            else:
+                self._teleop_refusal = None
+                self._take_velocity(entry, wall)
+
+    def _read_command(self, entry: Entry) -> None:
+        """New versions of the command key: ack a refusal of each new one whose writer this
+        robot does not obey, then carry out the obeyed one if it is new."""
+        judged, self._command_dots = self._command_dots, frozenset(r.dot for r in entry.versions)
+        writer, robot = self._authority()
+        for record in entry.versions:
+            command = None if record.dot in judged else self._parse_command(record)
+            refusal = None if command is None else may_command(writer(record), robot)
+            if command is not None and refusal is not None:
+                self.stats.commands += 1
+                self.stats.unauthorized += 1
+                self.ack(_Pending(command, self.now), "refused", refusal)  # the current goes on
+        obeyed = self._obeyed_command(entry)
+        if obeyed is None or obeyed[0].dot == self._command_dot:
+            return
+        record, command = obeyed
+        self._command_dot = record.dot
+        self.stats.commands += 1
+        self._pending = _Pending(command, self.now)
+        log.info("command %s %s", command.kind, command.id)
+        self.handle_command(self._pending)
+
+    def _obeyed_command(self, entry: Entry) -> tuple[Record, o.RobotCommand] | None:
+        """The command to carry out: the first version (winner first) that is a command and
+        whose writer this robot obeys. A refused version never hides a concurrent one that is
+        obeyed (a rogue's write concurrent with the operator's could otherwise win)."""
+        writer, robot = self._authority()
+        for record in entry.versions:
+            command = self._parse_command(record)
+            if command is not None and may_command(writer(record), robot) is None:
+                return record, command
+        return None
+
+    def _authority(self) -> tuple[Callable[[Record], Writer | None], str | None]:
+        """(the verified writer of a record, this robot's member id); in the development mode
+        (no credential, nobody verified) no writer and no member id: `may_command` obeys."""
+        member = self.node.member
+        if member is None:
+            return (lambda record: None), None
+        return (lambda record: self.node.writer(record.dot.node)), member.id
+
+    def _take_velocity(self, entry: Entry, wall: float) -> None:
+        try:
+            self._velocity = self.wm.read(o.TELEOP, entry.key, o.Velocity, entry)
+        except o.OntologyError as exc:
+            log.warning("ignoring a malformed velocity: %s", exc)
+            self._velocity = None
+        if self._velocity is not None:
+            self._velocity_at = wall
+            self.on_velocity(self._velocity)
 
     @abstractmethod
     def on_velocity(self, velocity: o.Velocity) -> None:

@@ -173,10 +173,12 @@ def add_team_commands(commands: Any) -> None:
         "revoke",
         help="revoke a member: write its signed revocation",
         description="Revoke member NAME: write DIR/members/NAME.revoked, the authority's"
-        " signed revocation. It names the cut: for each of the member's origins (its member"
-        " id, and '<member id>.<epoch>' after an unclean stop), the last counter of its"
-        " records that stays valid; all it wrote beyond, and under any other origin of"
-        " its, is refused. Without --cut nothing it wrote stays valid. The file does nothing"
+        " signed revocation. It names the cut: for each of the member's origins ('<member"
+        " id>.<epoch>': a member's node writes in a random epoch of its data directory, one"
+        " more after each unclean stop; `wmds get --json` shows each version's dot,"
+        " origin:counter), the last counter of its records that stays valid, in every topic"
+        " (counters run per topic); all it wrote beyond, and under any other origin of its,"
+        " is refused. Without --cut nothing it wrote stays valid. The file does nothing"
         " by itself: the revocation takes effect once a member's node publishes it to the"
         " `team` topic (`wmds team publish`; docs/user-guide.md, 'Setting up a team').",
     )
@@ -351,9 +353,12 @@ def cmd_team_revoke(args: argparse.Namespace) -> int:
 
 
 def cmd_team_publish(args: argparse.Namespace) -> int:
+    from wmds.api.context_token import HEADER as CONTEXT_HEADER
+    from wmds.api.context_token import context_token
     from wmds.api.paths import API_PREFIX, item_path
     from wmds.api.values import to_json
     from wmds.cli import Client, node_target
+    from wmds.core.vclock import VersionVector
     from wmds.security.authority import revocation_key, revocation_value
     from wmds.security.team_dir import list_members
 
@@ -382,11 +387,29 @@ def cmd_team_publish(args: argparse.Namespace) -> int:
                     f"the node at {client.url} is a member of team {member.get('team')}, not"
                     f" of {revocation.team} (the team of {args.dir})"
                 )
-            path = item_path("team", revocation_key(revocation.member))
-            client.request("PUT", path, to_json(revocation_value(revocation)))
+            key = revocation_key(revocation.member)
+            value = to_json(revocation_value(revocation))
+            if value in _published(client, item_path("team", key)):
+                print(f"the revocation of {entry.name} is published already", flush=True)
+                continue
+            # With the empty context: a revocation published before (another cut) stays
+            # as a sibling, so every node learns both, whatever it heard first.
+            empty = {CONTEXT_HEADER: context_token("team", key, VersionVector())}
+            client.request("PUT", item_path("team", key), value, empty)
             print(
                 f"published the revocation of {entry.name} ({revocation.member}) through"
                 f" {member.get('name')} at {client.url}",
                 flush=True,
             )
     return EXIT_OK
+
+
+def _published(client: Any, path: str) -> list[Any]:
+    """The values held at `path` (every sibling's), none when the key is not there."""
+    from wmds.cli import Refused
+
+    try:
+        item = client.request("GET", path)
+    except Refused:
+        return []
+    return [sibling.get("value") for sibling in item.get("siblings", [])]

@@ -182,7 +182,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     [
         ((), "the following arguments are required: KIND"),
         (("flyer", "--name", "x"), "invalid choice: 'flyer'"),
-        (("mapper",), "the following arguments are required: --name"),
+        (("mapper",), "give the node's --name (or a --credential that names it)"),
         (("mapper", "--name", "m", "--seed", "minus"), "'minus' is not an integer seed"),
         (("surveyor", "--name", "s", "--initial-pose", "1,x"), "is not X,Y[,HEADING]"),
         (("mapper", "--name", "m", "--world", "/nonexistent.json"), "cannot load the world"),

@@ -246,6 +246,8 @@ async def test_wmds_team_publish_sends_a_revocation_through_a_member_s_node(
     async with RestServer(create_app(commander, token=TOKEN), "127.0.0.1", 0) as server:
         published = ["team", "publish", str(directory), "analyst", "--node", server.url]
         assert await asyncio.to_thread(main, published) == 0
-    assert commander.topic("team").get(revocation_key(analyst.member)) is not None
+        assert await asyncio.to_thread(main, published) == 0  # again: nothing new written
+    entry = commander.topic("team").get(revocation_key(analyst.member))
+    assert entry is not None and len(entry.versions) == 1
     policy = commander.policy
     assert policy is not None and policy.revoked(analyst.member)
