@@ -651,7 +651,7 @@ def format_status(info: dict[str, Any], url: str) -> str:
         f"traffic   sent {sent} datagrams ({format_bytes(int(counters.get('bytes_sent', 0)))}),"
         f" received {received} ({format_bytes(int(counters.get('bytes_received', 0)))})"
     )
-    for name in ("dropped", "refused", "errors", "rejected", "held"):
+    for name in ("dropped", "refused", "errors", "rejected", "held", "purged"):
         group = counters.get(name) or {}
         if isinstance(group, dict) and any(group.values()):
             parts = ", ".join(

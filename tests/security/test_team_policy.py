@@ -5,63 +5,29 @@ the loss, reordering and partitions, and honest writes still converge."""
 
 from __future__ import annotations
 
-import itertools
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import pytest
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.wmds.strategies import fewer_examples
 from wmds.core import Dot, Record, Replica, ReplicaConfig, UnauthorizedError, VersionVector
 from wmds.core.codec import signing_bytes
-from wmds.core.config import TEAM_WINNER_ONLY
 from wmds.core.policy import Verdict
-from wmds.security.authority import (
-    Credential,
-    TeamAuthority,
-    certificate_key,
-    certificate_value,
-    public_key_of,
-)
+from wmds.security.authority import Credential, certificate_key, certificate_value
 from wmds.security.team_policy import TeamPolicy
 from wmds.services import ontology as o
-from wmds.services.rules import team_rules
 from wmds.testing import History, LinkProfile, SimNetwork, digests_agree, mismatches
-
-SERIALS = itertools.count(1)
-
-
-@dataclass
-class Team:
-    authority: TeamAuthority
-    credentials: dict[str, Credential]
-
-    def policy(self, name: str | None = None) -> TeamPolicy:
-        me = self.credentials[name] if name is not None else None
-        return TeamPolicy(self.authority.public_key, rules=team_rules, me=me)
-
-
-def make_team(members: dict[str, tuple[str, str]]) -> Team:
-    """members: name -> (role, robot name or "")."""
-    authority = TeamAuthority.generate()
-    credentials: dict[str, Credential] = {}
-    for name, (role, robot) in members.items():
-        key = Ed25519PrivateKey.generate()
-        certificate = authority.issue(
-            name, name, role, public_key_of(key), robot=robot, serial=next(SERIALS), issued_ms=1
-        )
-        credentials[name] = Credential(key, certificate, authority.public_key)
-    return Team(authority, credentials)
-
-
-TEAM_MEMBERS = {
-    "commander": ("commander", ""),
-    "op1": ("operator", "mapper"),
-    "mapper": ("robot", ""),
-    "analyst": ("analyst", ""),
-}
+from wmds.testing.team import (
+    HONEST,
+    TEAM_MEMBERS,
+    Team,
+    allowed_write,
+    make_team,
+    rogue_attack,
+    team_replica,
+)
 
 
 def signed(record: Record, credential: Credential) -> Record:
@@ -153,6 +119,30 @@ def test_a_certificate_must_be_its_members_and_the_authoritys() -> None:
     assert policy.judge(theirs).reason == "unauthorized"
 
 
+def test_a_revocation_supersedes_nothing_and_a_revoked_member_is_told_so() -> None:
+    from wmds.security.authority import revocation_key, revocation_value
+
+    team = make_team(TEAM_MEMBERS)
+    policy = team.policy("op1")  # knows its own certificate
+    assert policy.learn(cert_record(team, "commander"))
+    revocation = team.authority.revoke("op1", {"op1": 0}, serial=1, issued_ms=2)
+    value = revocation_value(revocation)
+    plain = signed(
+        rec(o.TEAM, revocation_key("op1"), value, "commander", 5), team.credentials["commander"]
+    )
+    assert policy.judge(plain).verdict is Verdict.ACCEPT
+    # relayed with a context: it would hide the revocations it covers from late nodes
+    covering = signed(
+        replace(plain, dot=Dot("commander", 6), context=VersionVector({"commander": 5})),
+        team.credentials["commander"],
+    )
+    assert policy.judge(covering).reason == "unauthorized"
+    assert policy.refuse_write(o.POSITIONS, "/nodes/op1/location", {"x": 0.0}) is None
+    assert policy.learn(plain) and policy.revoked("op1")
+    why = policy.refuse_write(o.POSITIONS, "/nodes/op1/location", {"x": 0.0})
+    assert why is not None and "is revoked" in why
+
+
 def test_refuse_write_says_why_before_anything_is_written() -> None:
     team = make_team(TEAM_MEMBERS)
     replica = Replica(
@@ -175,28 +165,6 @@ def test_refuse_write_says_why_before_anything_is_written() -> None:
 
 # -- a malicious member in the simulator -------------------------------------------------------
 
-HONEST = ("commander", "op1", "mapper", "analyst")
-TOPICS = frozenset({o.TEAM, o.OPERATION, o.ALERTS, o.POSITIONS, o.POIS, o.COMMANDS, o.OBJECTS})
-
-
-def team_replica(team: Team, name: str, index: int, *, check_own: bool = True) -> Replica:
-    """A member's replica; `check_own` False makes the rogue: it skips its own check and signs
-    whatever it is told (its certificate is a valid operator's)."""
-    policy = team.policy(name)
-    if not check_own:
-        policy.refuse_write = lambda topic, key, value: None  # type: ignore[method-assign]
-    return Replica(
-        ReplicaConfig(
-            node_id=name,
-            address=(f"10.0.1.{index}", 47070),
-            topics=TOPICS,
-            winner_only=TEAM_WINNER_ONLY & TOPICS,
-            policy=policy,
-            signer=team.credentials[name].sign,
-        )
-    )
-
-
 attack = st.one_of(
     st.tuples(st.just("commander_only"), st.sampled_from([o.STATE_KEY, o.COMMAND_KEY])),
     st.tuples(st.just("others_own"), st.sampled_from(["commander", "mapper", "analyst"])),
@@ -213,17 +181,6 @@ step = st.one_of(
     st.tuples(st.just("partition"), st.lists(st.integers(0, 1), min_size=5, max_size=5)),
     st.tuples(st.just("heal")),
 )
-
-
-def allowed_write(name: str, n: int) -> tuple[str, str, dict]:
-    """A write the rules allow `name`, at a key of its role."""
-    return {
-        "commander": (o.OPERATION, o.STATE_KEY, {"running": n % 2 == 0, "changed_by": name}),
-        "op1": (o.COMMANDS, o.command_key("mapper"), {"id": f"c{n}", "kind": "stop"}),
-        "mapper": (o.POSITIONS, o.location_key("mapper"), {"x": float(n), "y": 0.0}),
-        "analyst": (o.OBJECTS, f"/objects/o{n % 3}", {"title": f"t{n}"}),
-        "rogue": (o.POSITIONS, o.location_key("rogue"), {"x": float(n), "y": 1.0}),
-    }[name]
 
 
 @fewer_examples()
@@ -275,43 +232,3 @@ def test_a_malicious_operator_never_gets_a_forbidden_record_held(
         for topic in replica.topics:
             held = {(topic, r.dot) for r in replica.store(topic).records()}
             assert not held & forbidden, held & forbidden
-
-
-def rogue_attack(
-    rogue: Replica, honest: list[Replica], action: tuple, history: History, now: float
-) -> set[tuple[str, Dot]]:
-    """The rogue's attack; the dots of the records it made that no honest node may hold."""
-    kind = action[0]
-    if kind == "commander_only":
-        value = (
-            {"running": True, "changed_by": "commander"}
-            if action[1] == o.STATE_KEY
-            else {"holder": "commander", "holder_name": "commander"}
-        )
-        return {(o.OPERATION, rogue.put(o.OPERATION, action[1], value, now).dot)}
-    if kind == "others_own":
-        key = o.location_key(action[1])
-        return {(o.POSITIONS, rogue.put(o.POSITIONS, key, {"x": 9.9, "y": 9.9}, now).dot)}
-    if kind == "foreign_robot":
-        key = o.command_key("surveyor")
-        return {(o.COMMANDS, rogue.put(o.COMMANDS, key, {"id": "x", "kind": "stop"}, now).dot)}
-    # A record under an honest member's origin with its value altered (the signature copied),
-    # or one of its own with a broken signature: put straight into its store, so that it
-    # relays them like any record it holds (and claims their dots in its knowledge).
-    if kind == "altered_copy":
-        records = (r for h in honest for r in h.store(o.POSITIONS).records())
-        source = next((r for r in records if r.dot.node != "rogue"), None)
-        if source is None:
-            return set()
-        # A dot of the honest origin far above any it uses, so that no honest write has it.
-        dot = Dot(source.dot.node, source.dot.counter + 10_000)
-        record = replace(source, value={"x": -1.0, "y": -1.0}, dot=dot)
-    else:
-        history.put(rogue, *allowed_write("rogue", 1), now)  # allowed: kept everywhere
-        store = rogue.store(o.ALERTS)
-        record = Record(
-            o.ALERTS, o.alert_key("rogue"), {"active": True, "set_by": "rogue"},
-            Dot("rogue", store.counter + 5), VersionVector(), bytes(64),
-        )  # fmt: skip
-    rogue.store(record.topic).apply(record)
-    return {(record.topic, record.dot)}

@@ -586,6 +586,7 @@ class Node:
             },
             "rejected_from": _by_peer(stats.rejected_from),
             "held": dict(stats.held),
+            "purged": dict(stats.purged),  # records withdrawn by a revocation learned late
             "errors": dict(self._errors),
             "watch_dropped": self._watch_dropped
             + sum(w.dropped for ws in self._watchers.values() for w in ws),

@@ -16,6 +16,16 @@ A verdict must depend only on the record and the certificates the policy holds, 
 order of arrival, or replicas diverge. Every record that a store takes in, received or written
 here, is shown to `learn` (a certificate or a revocation arriving in the ``team`` topic):
 True means verdicts may have changed, and held records are judged again.
+
+Some of what a policy learns makes it refuse records it accepted before: a revocation refuses
+its member's records beyond the cut, and some of those may be stored already. After a `learn`
+that returned True the replica asks `withdrawn(record)` (`WithdrawingPolicy`; a policy without
+the method never withdraws): a `Withdrawal` names the origins whose stored records to look at
+and why one of them must go. The replica removes those from its stores (their dots stay
+known, so they are never fetched again), counts them (`stats.purged`) and reports the keys
+changed; it applies the withdrawals it knows to each topic it loads later too. Only records
+of the origins named are looked at, and only when a withdrawal is learned: a certificate
+learned costs nothing here.
 """
 
 from __future__ import annotations
@@ -58,6 +68,33 @@ class RecordPolicy(Protocol):
         """Why this node's own member may not write `value` (None: a delete) at `key`, or
         None: the replica refuses a local write its peers would reject."""
         ...
+
+
+@dataclass(frozen=True, slots=True)
+class Withdrawal:
+    """Stored records a policy refuses now although it accepted them when they arrived.
+
+    `origins(origin)`: whether the records of `origin` are to be looked at (a cheap test on
+    an origin, asked once per origin a store knows); `refuses(record)`: for a record of such
+    an origin, why it must go (the reason it is counted under, e.g. ``revoked``), or None
+    when it stays. Both must answer as `judge` would now, so that a node that learned the
+    withdrawal after the record ends where a node that learned it first did."""
+
+    origins: Callable[[str], bool]
+    refuses: Callable[[Record], str | None]
+
+
+class WithdrawingPolicy(RecordPolicy, Protocol):
+    def withdrawn(self, record: Record) -> Withdrawal | None:
+        """After `learn(record)` returned True: the stored records that what `record`
+        taught makes the policy refuse (None: none, as for a new certificate)."""
+        ...
+
+
+def withdrawal_of(policy: RecordPolicy, record: Record) -> Withdrawal | None:
+    """`policy.withdrawn(record)` for a policy that has the method, else None."""
+    withdrawn = getattr(policy, "withdrawn", None)
+    return None if withdrawn is None else withdrawn(record)
 
 
 Signer = Callable[[bytes], bytes]

@@ -62,7 +62,7 @@ from wmds.core.messages import (
 )
 from wmds.core.pacing import TokenBucket
 from wmds.core.peers import PeerInfo, PeerTable
-from wmds.core.policy import HeldRecords, RecordPolicy, Verdict
+from wmds.core.policy import HeldRecords, RecordPolicy, Verdict, Withdrawal, withdrawal_of
 from wmds.core.record import Entry, Record
 from wmds.core.sendqueue import PacedQueue, Queued
 from wmds.core.store import Dirty, TopicStore
@@ -88,6 +88,9 @@ class ReplicaStats:
     rejected: Counter[str] = field(default_factory=Counter)
     rejected_from: Counter[tuple[str, str]] = field(default_factory=Counter)
     held: Counter[str] = field(default_factory=Counter)
+    # Records taken in and later withdrawn by the policy (a revocation learned after them),
+    # removed from the stores, by reason.
+    purged: Counter[str] = field(default_factory=Counter)
 
 
 @dataclass
@@ -134,6 +137,8 @@ class Replica:
         self._remote_topics: set[str] = set()  # held because the network named them
         self._dropped_topics: set[str] = set()
         self._held = HeldRecords()  # waiting for their writer's certificate (`policy`)
+        # What the policy withdrew (`_learn`), applied again to every topic loaded later.
+        self._withdrawals: list[Withdrawal] = []
         self._peers = PeerTable(config.peer_timeout_beacons)
         self._events: deque[Event] = deque()
         self._urgent: deque[tuple[bytes, Address | None]] = deque()
@@ -310,13 +315,20 @@ class Replica:
         self, topic: str, records: list[Record], knowledge: Knowledge, counter: int
     ) -> None:
         """Restore a topic saved by the storage layer (subscribing to it). Not refused for
-        the topic limits: what the file holds was admitted when it was written."""
+        the topic limits: what the file holds was admitted when it was written. Records that
+        a revocation known here refuses (loaded in any topic, before or after this one) are
+        purged, as when it is received."""
         store = self._new_store(topic)
         store.load(records, knowledge, max(counter, store.counter))
         self._stores[topic] = store
-        if self.config.policy is not None:  # what was accepted before teaches it again
-            for record in records:
-                self.config.policy.learn(record)
+        if self.config.policy is not None:
+            # A revocation loaded with an earlier topic (saved before the records it refuses
+            # were purged, or learned since) refuses some of these too.
+            for withdrawal in list(self._withdrawals):
+                self._purge(store, withdrawal)
+            for record in records:  # what was accepted before teaches it again
+                if store.record(record.dot) is record:  # (not purged meanwhile)
+                    self._learn(record)
         # When subscribing to all, a topic not configured was most likely seen on the network.
         config = self.config
         if config.subscribe_all and topic not in config.topics | config.reserved_topics:
@@ -486,7 +498,7 @@ class Replica:
                     continue
             if store.apply(record):
                 changed[record.key] = None
-                learned = (policy is not None and policy.learn(record)) or learned
+                learned = (policy is not None and self._learn(record)) or learned
         for key in changed:
             self._events.append(KeyChanged(message.topic, key, store.get(key), False))
         if learned:
@@ -519,6 +531,38 @@ class Replica:
             self.stats.rejected_from[(sender, judgement.reason or "rejected")] += 1
         return judgement.verdict
 
+    def _learn(self, record: Record) -> bool:
+        """Show the policy a record a store took in; True when verdicts may have changed.
+
+        A record that makes the policy withdraw what it accepted before (a revocation that
+        arrived after some of the records it refuses) purges those from every store now."""
+        policy = self.config.policy
+        assert policy is not None
+        if not policy.learn(record):
+            return False
+        withdrawal = withdrawal_of(policy, record)
+        if withdrawal is not None:
+            self._withdrawals.append(withdrawal)
+            for store in list(self._stores.values()):
+                self._purge(store, withdrawal)
+        return True
+
+    def _purge(self, store: TopicStore, withdrawal: Withdrawal) -> None:
+        """Remove from `store` the records `withdrawal` refuses: counted by reason, reported
+        as changes of their keys (as any removal), and never sent again (not held, nor
+        waiting to be multicast); their dots stay known, so no catch-up brings them back."""
+        removed = store.purge(withdrawal.origins, withdrawal.refuses)
+        pending = self._pending_writes.get(store.topic)
+        if pending and removed:
+            gone = {record.dot for record, _ in removed}
+            self._pending_writes[store.topic] = [r for r in pending if r.dot not in gone]
+        keys: dict[str, None] = {}
+        for record, reason in removed:
+            self.stats.purged[reason] += 1
+            keys[record.key] = None
+        for key in keys:
+            self._events.append(KeyChanged(store.topic, key, store.get(key), False))
+
     def _judge_held(self) -> None:
         """Judge the held records again (the policy learned a certificate or more)."""
         policy = self.config.policy
@@ -539,7 +583,7 @@ class Replica:
                     self._events.append(
                         KeyChanged(record.topic, record.key, store.get(record.key), False)
                     )
-                    again = policy.learn(record) or again
+                    again = self._learn(record) or again
 
     def _on_request(self, request: Request, addr: Address, now: float) -> None:
         store = self._stores.get(request.topic)
@@ -655,8 +699,7 @@ class Replica:
     # -- sending -------------------------------------------------------------------------
 
     def _written(self, record: Record, now: float) -> None:
-        policy = self.config.policy
-        if policy is not None and policy.learn(record):
+        if self.config.policy is not None and self._learn(record):
             self._judge_held()
         entry = self.get(record.topic, record.key)
         self._events.append(KeyChanged(record.topic, record.key, entry, True))

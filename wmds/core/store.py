@@ -6,7 +6,9 @@ merged by `apply`, keeping concurrent versions as siblings (dotted version vecto
 winner-only topic, only the highest-ranked one. Superseded versions are
 dropped at once but their dots stay in the knowledge, so they are never fetched again.
 
-Changes since the last `take_dirty()` are tracked for the storage layer.
+A record the replica's policy withdraws after taking it (a revocation learned late) is taken
+out by `purge`, its dot kept known. Changes since the last `take_dirty()` are tracked for the
+storage layer.
 """
 
 from __future__ import annotations
@@ -179,6 +181,28 @@ class TopicStore:
             return False
         return not (self.winner_only and held and max(v.rank for v in held) > record.rank)
 
+    def purge(
+        self, origins: Callable[[str], bool], refuses: Callable[[Record], str | None]
+    ) -> list[tuple[Record, str]]:
+        """Remove the versions held of the origins `origins` names that `refuses` gives a
+        reason for (records a policy accepted and now refuses: `wmds.core.policy.Withdrawal`);
+        return them with their reasons. Their dots stay in the knowledge, so they are never
+        fetched again; the storage layer deletes them with the next save (`Dirty.removed`).
+        Only the records of the origins named are looked at, and nothing at all when this
+        topic knows none of them. The versions a removed record had superseded here are not
+        brought back: they were dropped when it arrived (docs/replication.md, *Revocations
+        learned late*)."""
+        suspects = {origin for origin in self.knowledge.nodes() if origins(origin)}
+        if not suspects:
+            return []
+        removed = []
+        for record in [r for dot, r in self._by_dot.items() if dot.node in suspects]:
+            reason = refuses(record)
+            if reason is not None:
+                self._remove(record)
+                removed.append((record, reason))
+        return removed
+
     def merge_knowledge(self, knowledge: Knowledge) -> bool:
         """Learn dots whose versions are held elsewhere or superseded (after a full catch-up)."""
         grew = self.knowledge.union(knowledge)
@@ -282,6 +306,18 @@ class TopicStore:
         self._by_dot[record.dot] = record
         self._dirty.removed.discard(record.dot)
         self._dirty.added[record.dot] = record
+
+    def _remove(self, record: Record) -> None:
+        """Take one held version out (its key goes when nothing else is held of it)."""
+        kept = [v for v in self._versions.get(record.key, []) if v.dot != record.dot]
+        if kept:
+            self._versions[record.key] = kept
+        else:
+            self._versions.pop(record.key, None)
+            index = bisect.bisect_left(self._sorted_keys, record.key)
+            if index < len(self._sorted_keys) and self._sorted_keys[index] == record.key:
+                del self._sorted_keys[index]
+        self._forget(record)
 
     def _forget(self, record: Record) -> None:
         self._by_dot.pop(record.dot, None)

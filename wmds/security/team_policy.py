@@ -15,6 +15,10 @@ writer has no certificate here yet is held (``unknown_writer``); one beyond its 
 revocation cut is refused (``revoked``); a signature that does not verify is refused
 (``bad_signature``); a write the rules do not allow is refused (``unauthorized``). Each depends
 only on the record and the certificates and revocations held, never on the order of arrival.
+
+A revocation that arrives after some of the records it refuses withdraws them (`withdrawn`):
+the replica looks at the stored records of the revoked member's origins only, and removes
+those beyond the cut, so that every node ends without them whichever arrived first.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from wmds.core.codec import signing_bytes
-from wmds.core.policy import ACCEPTED, Judgement, Verdict
+from wmds.core.policy import ACCEPTED, Judgement, Verdict, Withdrawal
 from wmds.core.record import Record
 from wmds.security.authority import (
     AuthorityError,
@@ -145,10 +149,34 @@ class TeamPolicy:
         held.add(revocation)
         return True
 
+    def withdrawn(self, record: Record) -> Withdrawal | None:
+        """After `learn(record)` returned True: for a revocation, the stored records of its
+        member that the policy refuses now (beyond the cut of any revocation of the member,
+        or under an origin no cut names); None for a certificate, which refuses nothing."""
+        named = parse_member_key(record.key) if record.topic == TEAM_TOPIC else None
+        if named is None or named[1] != "revoked" or named[0] not in self._revocations:
+            return None
+        member = named[0]
+
+        def origins(origin: str) -> bool:
+            return origin_member(origin) == member
+
+        def refuses(stored: Record) -> str | None:
+            if allowed_by_all(self._revocations[member], stored.dot.node, stored.dot.counter):
+                return None  # within every cut: the revocation changes nothing for it
+            judgement = self.judge(stored)  # as a node that knew the revocation first
+            if judgement.verdict is Verdict.REJECT:
+                return judgement.reason or "revoked"
+            return None  # its certificate, a revocation it relayed: they stay valid
+
+        return Withdrawal(origins, refuses)
+
     def refuse_write(self, topic: str, key: str, value: object) -> str | None:
         """Why this node's own member may not write `value` at `key` (None: it may)."""
         if self.me is None:
             return "this node has no member credential: none of its writes would be taken"
+        if self.revoked(self.me.member):
+            return f"member {self.me.name} ({self.me.member}) is revoked: the team refuses its writes"
         named = parse_member_key(key) if topic == TEAM_TOPIC else None
         if named is not None:  # its own certificate; any revocation the authority signed
             if named[1] == "cert" and named[0] != self.me.member:
@@ -194,6 +222,10 @@ class TeamPolicy:
             return _reject("bad_certificate" if kind == "cert" else "bad_revocation")
         if revocation.member != member or not revocation.verify(self.authority):
             return _reject("bad_revocation")
+        if record.context.total():
+            # A revocation supersedes nothing (`wmds team publish` writes it so): every one
+            # published stays a sibling, so no relay can hide a tighter cut from late nodes.
+            return _reject("unauthorized")
         writer_certificate = self._members.get(writer)
         if writer_certificate is None:
             return HOLD_UNKNOWN
