@@ -7,7 +7,7 @@ it to every record, so the verdict depends only on the record and the writer's c
 
 | topic | keys | who may write |
 |---|---|---|
-| team | ``/nodes/<node>/info`` | the member named (its own) |
+| team | ``/nodes/<node>/info`` | the member named (its own), with its certificate's name and role |
 | positions | ``/nodes/<node>/location`` | the member named |
 | alerts | ``/nodes/<node>/alert`` | the member named; the commander clears it (``active`` false) |
 | operation | ``/state``, ``/command`` | the commander |
@@ -38,6 +38,9 @@ class Writer(Protocol):
 
     @property
     def id(self) -> str: ...
+
+    @property
+    def name(self) -> str: ...
 
     @property
     def role(self) -> str: ...
@@ -72,6 +75,19 @@ def _roles(*roles: str) -> Check:
     return check
 
 
+def _info(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    if params["node"] != writer.id:
+        return f"only {params['node']} writes its own {{what}}"
+    if isinstance(value, dict):  # (a delete carries none)
+        for field in ("name", "role"):
+            if value.get(field) != getattr(writer, field):
+                return (
+                    f"{{what}} names {field} {value.get(field)!r}, not its certificate's"
+                    f" ({getattr(writer, field)!r})"
+                )
+    return None
+
+
 def _alert(writer: Writer, params: dict[str, str], value: object) -> str | None:
     if params["node"] == writer.id:
         return None
@@ -103,7 +119,7 @@ def _anyone(writer: Writer, params: dict[str, str], value: object) -> str | None
 
 
 RULES: dict[tuple[str, str], tuple[Check, str]] = {
-    (o.TEAM, "/nodes/<node>/info"): (_own("node"), "info"),
+    (o.TEAM, "/nodes/<node>/info"): (_info, "info"),
     (o.POSITIONS, "/nodes/<node>/location"): (_own("node"), "location"),
     (o.ALERTS, "/nodes/<node>/alert"): (_alert, "alert"),
     (o.OPERATION, "/state"): (_roles(COMMANDER), "the operation state"),
