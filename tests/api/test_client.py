@@ -25,6 +25,7 @@ import pytest
 
 from tests.cli.test_cli import NodeProcess, free_port, private_net
 from tests.helpers import node_auth, node_token
+from wmds.api import client as rest_client
 from wmds.api.client import (
     RestAuthError,
     RestNotSubscribedError,
@@ -33,6 +34,7 @@ from wmds.api.client import (
     RestValidationError,
     RestWatch,
     parse_dot,
+    writers_of,
 )
 from wmds.api.context_token import HEADER, context_token, parse_context_token
 from wmds.api.paths import item_path
@@ -40,6 +42,7 @@ from wmds.core.dot import Dot
 from wmds.core.errors import ValidationError
 from wmds.core.events import KeyChanged
 from wmds.core.vclock import VersionVector
+from wmds.security.team_policy import Member
 from wmds.services.world import WorldModel
 
 WAIT = 10.0  # s for anything to happen across processes
@@ -543,6 +546,89 @@ def test_parse_dot() -> None:
     assert parse_dot("alpha-1a2b:17") == Dot("alpha-1a2b", 17)
     with pytest.raises(ValueError):
         parse_dot("nocounter")
+
+
+# -- writers ----------------------------------------------------------------------------------
+
+COMMANDER = {"id": "commander-aa0001", "name": "commander", "role": "commander", "verified": True}
+
+
+def test_the_writers_of_an_item_are_read_by_origin() -> None:
+    """Every version's ``writer``, keyed by its dot's origin (a later epoch's origin too);
+    a malformed dot or writer, or a version without one (an older node), is skipped."""
+    announced = {"id": "op-2", "name": "op", "role": "operator", "verified": False}
+    item = {
+        "dot": "commander-aa0001.77:3",
+        "writer": COMMANDER,
+        "siblings": [
+            {"dot": "commander-aa0001.77:3", "writer": COMMANDER},
+            {"dot": "op-2:5", "writer": {**announced, "extra": 1}},
+            {"dot": "no-counter", "writer": COMMANDER},
+            {"dot": "x-1:1", "writer": {"id": 3, "name": "x", "role": "", "verified": True}},
+            {"dot": "y-1:1", "writer": {"id": "y-1", "name": "y", "role": "", "verified": "yes"}},
+            {"dot": "z-1:1"},
+        ],
+    }
+    assert writers_of(item) == {
+        "commander-aa0001.77": COMMANDER,
+        "op-2": announced,
+        "y-1": {"id": "y-1", "name": "y", "role": "", "verified": False},  # only true is true
+    }
+    assert writers_of({"topic": "t", "key": "/k", "writer": None, "siblings": []}) == {}
+    assert writers_of(None) == {}
+
+
+def test_the_store_remembers_the_writer_of_what_it_read(node_dir: Path) -> None:
+    """The development mode (a node without credential): a version's writer is what its
+    node announced, ``verified`` false, so `writer` (verified only) is None; `writer_info`
+    has the announced name and role. Nothing is known of an origin before it is read."""
+    with RestStore(node_dir) as writer, RestStore(node_dir) as reader:
+        record = writer.topic("team").put("/writers/a", {"v": 1})
+        origin = record.dot.node
+        assert writer.writer_info(origin) == {
+            "id": writer.node_id,
+            "name": "alpha",
+            "role": "operator",
+            "verified": False,
+        }
+        assert writer.writer(origin) is None  # announced, not verified
+        assert writer.member is None and writer.team == ""
+        assert "development mode" in writer.trust and writer.insecure
+
+        assert reader.writer_info(origin) is None  # not read through this store yet
+        assert reader.topic("team").get("/writers/a") is not None
+        info = reader.writer_info(origin)
+        assert info is not None and info["id"] == writer.node_id and not info["verified"]
+
+
+def test_the_writer_is_the_verified_member_and_the_oldest_is_forgotten(
+    store: RestStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    origin = "commander-aa0001.77"
+    store.remember_writers({"dot": f"{origin}:1", "writer": COMMANDER, "siblings": []})
+    assert store.writer(origin) == Member("commander-aa0001", "commander", "commander")
+    assert store.writer("commander-aa0001") is None  # another origin: never read
+    # a later answer for that origin replaces it (here: not verified any more)
+    store.remember_writers({"dot": f"{origin}:2", "writer": {**COMMANDER, "verified": False}})
+    assert store.writer(origin) is None and store.writer_info(origin) is not None
+
+    monkeypatch.setattr(rest_client, "WRITERS_MAX", 2)
+    for name in ("a-1", "b-1", "c-1"):
+        store.remember_writers({"dot": f"{name}:1", "writer": {**COMMANDER, "id": name}})
+    assert store.writer_info(origin) is None and store.writer_info("a-1") is None
+    assert store.writer("b-1") is not None and store.writer("c-1") is not None
+
+
+async def test_watch_events_bring_their_writers(node_dir: Path) -> None:
+    with RestStore(node_dir) as watcher, RestStore(node_dir) as writer:
+        watch = watcher.topic("team").watch("/ww")
+        assert await watch.wait_connected(WAIT)
+        record = writer.topic("team").put("/ww/a", {"v": 1})
+        change = await next_change(watch)
+        assert change.entry is not None and change.entry.winner.dot == record.dot
+        info = watcher.writer_info(record.dot.node)
+        assert info is not None and info["id"] == writer.node_id and info["name"] == "alpha"
+        watch.close()
 
 
 # -- the services, attached -------------------------------------------------------------------

@@ -196,10 +196,11 @@ def team_content(store: FakeStore) -> dict[str, str]:
         ids["poi2"] = "poi-1780000000002-bbbb"
         me.add_poi(3.0, 4.0, "door", poi_id=ids["poi1"])
         me.add_poi(9.5, 6.0, "stairs", poi_id=ids["poi2"])
-        shot = SnapshotStore(me).store(
-            sample_image(), x=8.0, y=5.0, heading=0.7, poi=ids["poi2"], robot="surveyor-01",
-            snapshot_id="snap-0001",
-        )  # fmt: skip
+        surveyor = FakeStore("surveyor-01", "surveyor", "robot")  # the robot stores it
+        shot = SnapshotStore(surveyor).store(
+            sample_image(), x=8.0, y=5.0, heading=0.7, poi=ids["poi2"], snapshot_id="snap-0001"
+        )
+        sync(surveyor, store)
         ids["shot"] = shot.snapshot_id
     return ids
 

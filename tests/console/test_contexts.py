@@ -69,7 +69,9 @@ async def test_an_edit_made_while_the_editor_was_open_is_kept_on_every_console(
         await ap.pause()
         assert isinstance(analyst_app.screen, AnalystScreen)
         said = status(analyst_app)
-        assert said == "saved; commander changed it meanwhile: 2 versions, press c to compare"
+        assert said == (
+            "saved; commander (unverified) changed it meanwhile: 2 versions, press c to compare"
+        )
 
         # Both edits are kept, on both consoles, and shown as a conflict.
         def both_kept(session: ConsoleSession) -> bool:
@@ -125,7 +127,7 @@ async def test_a_conflict_view_keeps_a_version_that_arrived_while_it_was_open(
         assert third.written and len(third.versions) == 3
         await until(pilot, lambda: third.written in {v.dot for v in analyst.object(oid).versions})  # type: ignore[union-attr]
         await until(pilot, lambda: arrived.display)
-        assert "commander changed it after this view opened" in str(arrived.render())
+        assert "commander (unverified) changed it after this view opened" in str(arrived.render())
 
         keep = next(i for i, v in enumerate(view.obj.versions) if v.title == "crate A")
         await pilot.press(str(keep + 1))
@@ -137,6 +139,6 @@ async def test_a_conflict_view_keeps_a_version_that_arrived_while_it_was_open(
         assert {v.title for v in now.versions} == {"crate A", "crate, checked"}
         assert "crate C" not in {v.title for v in now.versions}
         assert third.written in {v.dot for v in now.versions}
-        assert (
-            status(app) == "saved; commander changed it meanwhile: 2 versions, press c to compare"
+        assert status(app) == (
+            "saved; commander (unverified) changed it meanwhile: 2 versions, press c to compare"
         )

@@ -253,7 +253,9 @@ async def test_object_stored_from_a_snapshot_reaches_the_analyst_and_edits_come_
     obj = team.commander.object(stored.object_id)
     assert obj is not None
     assert (obj.notes, obj.hazard, obj.edited_by_name) == ("solvent, not water", False, "analyst")
-    assert obj.created_by == team.commander_node.node_id
+    # the writer of the version shown, unverified (no credential here), by its announced name
+    assert obj.edited_by_writer is not None and not obj.edited_by_writer.verified
+    assert obj.edited_by_text == "analyst (unverified)"
     with pytest.raises(ActionFailed, match="needs a title"):
         team.analyst.update_object(stored.object_id, title=" ")
 

@@ -221,7 +221,7 @@ def test_console_in_tmux_keys_and_sighup_restore(tmux: Tmux, tmp_path: Path) -> 
     screen = wait_for(
         tmux,
         "command held after a",
-        lambda s: "command: commander (you)" in s and "you hold command" in s,
+        lambda s: "command: you" in s and "you hold command" in s,
         STEP_S,
     )
     assert "OPERATION STOPPED" in screen
@@ -231,6 +231,9 @@ def test_console_in_tmux_keys_and_sighup_restore(tmux: Tmux, tmp_path: Path) -> 
                       STEP_S)  # fmt: skip
     assert "OPERATION STOPPED" not in screen
     assert "operation STARTED" in screen  # the status line
+    # who started it: this node, whose writes nothing verifies here (no team authority)
+    assert "started by commander (unverified) · command: you" in screen
+    assert "INSECURE: writers not verified" in screen  # the node view's title
 
     tmux.keys("?")
     screen = wait_for(tmux, "the help screen", lambda s: "Commander: keys" in s, STEP_S)
@@ -267,6 +270,6 @@ def test_console_exits_after_terminal_hangup(tmux: Tmux, tmp_path: Path) -> None
     pid = child_pid(int(tmux.fmt("pane_pid")))
     tmux.pids.append(pid)
     tmux.keys("a")
-    wait_for(tmux, "command held", lambda s: "command: commander (you)" in s, STEP_S)
+    wait_for(tmux, "command held", lambda s: "command: you" in s, STEP_S)
     tmux.run("kill-session", "-t", "wmc")  # closes the pty: SIGHUP, then EIO on every write
     assert exits_within(pid, EXIT_S), "the console is still running after its terminal hung up"

@@ -545,7 +545,9 @@ class Conop:
             {"commander": self.sc},
             "objects",
             lambda a: any(
-                r["key"] == oid and r["cells"][2] == notes and r["cells"][3] == "analyst"
+                r["key"] == oid
+                and r["cells"][2] == notes
+                and r["cells"][3].split(" (")[0] == "analyst"  # "analyst (unverified)"
                 for r in a["rows"]
             ),
             "the analyst's notes in the commander's Stored Objects",

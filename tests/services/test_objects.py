@@ -290,3 +290,30 @@ async def test_a_resolution_keeps_a_version_that_arrived_after_it_was_shown(
     kept = db_a.resolve(oid, shown.versions[0], context=shown.context)
     assert [v.dot for v in kept.unseen] == [third.written]
     assert kept.conflict is not None and len(kept.versions) == 2
+
+
+async def test_a_version_s_author_is_its_writer_not_its_typed_edited_by(
+    make_node: MakeNode,
+) -> None:
+    """`ObjectVersion.author` (and the conflict message built from it) is the node of the
+    version's dot, whatever the value's deprecated ``edited_by``/``created_by`` say; a
+    snapshot's `origin` is who stored it, whatever its ``robot`` says."""
+    node = await make_node("analyst")
+    node.topic(o.OBJECTS).put(
+        o.object_key("obj-1"),
+        {
+            "title": "barrel",
+            "created_by": "commander-1",
+            "edited_by": "commander-1",
+            "edited_ms": 1,
+        },
+    )
+    obj = ObjectDatabase(node).get("obj-1")
+    assert obj is not None and obj.value is not None and obj.value.edited_by == "commander-1"
+    assert obj.current.author == node.node_id
+    shot = SnapshotStore(node).store(
+        Image.new("RGB", (64, 48), "red"), x=0.0, y=0.0, heading=0.0, robot="mapper-1"
+    )
+    held = SnapshotStore(node).get(shot.snapshot_id)
+    assert held is not None and held.value.robot == "mapper-1"
+    assert held.origin == node.replica.origin

@@ -120,7 +120,7 @@ BAD: dict[tuple[str, str], tuple[str, Any, str]] = {
     (o.TEAM, "/nodes/<node>/info"): ("role", "pilot", "Input should be"),
     (o.POSITIONS, "/nodes/<node>/location"): ("x", "1.5", "Input should be a valid number"),
     (o.ALERTS, "/nodes/<node>/alert"): ("active", "yes", "valid boolean"),
-    (o.OPERATION, "/state"): ("changed_by", "", "at least 1 character"),
+    (o.OPERATION, "/state"): ("running", "yes", "valid boolean"),
     (o.OPERATION, "/command"): ("holder", "not an id!", "should match pattern"),
     (o.POIS, "/pois/<id>"): ("x", math.inf, "finite number"),
     (o.COMMANDS, "/robots/<robot>/command"): ("kind", "dance", "Input should be"),
@@ -182,6 +182,25 @@ def test_unknown_and_missing_fields_are_refused(schema: tuple[str, str]) -> None
     del missing[required[0]]
     with pytest.raises(o.OntologyError, match=f"field '{required[0]}': Field required"):
         o.check(topic, key, missing)
+
+
+def test_the_typed_writer_fields_are_optional_and_still_accepted() -> None:
+    """Deprecated (issue 13): who wrote a version is its writer, never these fields. Values
+    without them are accepted; values with them (this version's services, older nodes)
+    still are, as a node id or ""."""
+    models = {model.__name__: model for model in o.SCHEMAS.values()}
+    for name, fields in o.WRITER_FIELDS.items():
+        for field in fields:
+            assert not models[name].model_fields[field].is_required(), (name, field)
+    for schema, (key, value) in GOOD.items():
+        model = o.SCHEMAS[schema]
+        typed = set(o.WRITER_FIELDS.get(model.__name__, ()))
+        bare = {k: v for k, v in value.items() if k not in typed}
+        o.check(schema[0], key, bare)
+        o.check(schema[0], key, value)
+    state = {"running": True, "changed_by": "not an id!"}
+    with pytest.raises(o.OntologyError, match="field 'changed_by'"):
+        o.check(o.OPERATION, o.STATE_KEY, state)
 
 
 def test_the_message_of_the_brief() -> None:

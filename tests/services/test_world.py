@@ -10,7 +10,7 @@ from tests.aio.conftest import MakeNode, Net
 from tests.helpers import eventually
 from tests.services.test_objects import StartNode, other_net, start_node
 from wmds.services import ontology as o
-from wmds.services.world import WorldModel
+from wmds.services.world import WorldModel, writer_id
 
 __all__ = ["start_node"]  # the fixture, shared with the object tests
 
@@ -217,3 +217,35 @@ async def test_two_commanders_taking_command_concurrently_both_show(make_node: M
     second.assume_command(context=seen)
     holders = {h.holder for h in second.read_all(o.OPERATION, o.COMMAND_KEY, o.CommandHolder)}
     assert holders == {first.node_id, second.node_id}
+
+
+async def test_who_wrote_a_version_is_its_writer_never_a_typed_field(make_node: MakeNode) -> None:
+    """Issue 13: the typed writer fields are deprecated and ignored. The `Seen` readers name
+    the origin of the version read (`writer_id` of it: the node that wrote it), whatever
+    the value's ``changed_by``, ``holder``, ``designated_by``, ``set_by`` or ``issued_by``
+    say; values without those fields are accepted."""
+    mallory = await make_node("mallory", role="operator")
+    world = WorldModel(mallory)
+    me = mallory.node_id
+    world.put(o.OPERATION, o.STATE_KEY, {"running": True, "changed_by": "commander-aa0001"})
+    world.put(o.OPERATION, o.COMMAND_KEY, {"holder": "commander-aa0001", "holder_name": "boss"})
+    world.put(o.POIS, o.poi_key("p1"), {"x": 1.0, "y": 2.0, "label": "d", "designated_by": "c"})
+    world.put(o.ALERTS, o.alert_key("op-9"), {"active": True, "reason": "r", "set_by": "op-9"})
+    world.put(o.COMMANDS, o.command_key("robot-1"), {"id": "c1", "kind": "stop"})  # untyped
+
+    state = world.operation_seen()
+    assert state is not None and state.value.changed_by == "commander-aa0001"
+    assert writer_id(state.origin) == me
+    holder = world.command_holder_seen()
+    assert holder is not None and writer_id(holder.origin) == me
+    assert writer_id(world.pois_seen()["p1"].origin) == me
+    assert writer_id(world.alerts_seen()["op-9"].origin) == me
+    command = world.command_seen("robot-1")
+    assert command is not None and command.value.issued_by == "" and writer_id(command.origin) == me
+    assert world.operation_seen() == world.read_seen(o.OPERATION, o.STATE_KEY, o.OperationState)
+    assert world.read_seen(o.OPERATION, "/nothing-here", o.OperationState) is None
+
+
+def test_writer_id_is_the_node_of_an_origin() -> None:
+    assert writer_id("commander-aa0001") == "commander-aa0001"
+    assert writer_id("commander-aa0001.12345") == "commander-aa0001"  # a later epoch

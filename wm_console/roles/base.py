@@ -308,6 +308,7 @@ class RoleScreen(ConsoleScreen[None]):
     def refresh_all(self) -> None:
         self.refresh_indicator()
         self.refresh_identity()
+        self.refresh_trust()
         self.refresh_nodes()
         self.refresh_map()
         self.refresh_panels()
@@ -316,7 +317,7 @@ class RoleScreen(ConsoleScreen[None]):
 
     def refresh_identity(self) -> None:
         op = self.session.operation()
-        text = Text()
+        text = Text(no_wrap=True, overflow="ellipsis")
         text.append(f" {self.ROLE_TITLE} ", style="bold reverse")
         text.append(f" {self.session.name}")
         if self.session.role == "commander":
@@ -326,6 +327,12 @@ class RoleScreen(ConsoleScreen[None]):
                 text.append("  a: assume command", style="yellow")
         for identity in self.query("#identity").results(Static):
             identity.update(text)
+
+    def refresh_trust(self) -> None:
+        """The node view's title: whose records the node believes (development mode: none)."""
+        trust = self.session.trust()
+        for table in self.query(NodeList):
+            table.show_trust(trust)
 
     def refresh_nodes(self) -> None:
         for table in self.query(NodeList):

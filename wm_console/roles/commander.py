@@ -114,7 +114,7 @@ class ObjectActions:
             self.app.notify(done, timeout=3)
             self.say(done, "ok")
             return
-        who = ", ".join(dict.fromkeys(v.author_name for v in saved.unseen))
+        who = ", ".join(dict.fromkeys(v.author_text for v in saved.unseen))
         message = (
             f"saved; {who} changed it meanwhile: {len(saved.versions)} versions, press c to compare"
         )

@@ -75,14 +75,14 @@ class ObjectEditor(ConsoleScreen[None]):
                 heading = "New object of interest" if obj is None else "Object of interest"
                 yield Static(Text(heading, style="bold"), classes="form-title")
                 if obj is not None:
-                    about = f"edited by {obj.edited_by_name} at {clock(obj.edited_ms)} UTC"
+                    about = f"edited by {obj.edited_by_text} at {clock(obj.edited_ms)} UTC"
                     if obj.conflict:
                         about += f"\n⚠ {len(obj.versions)} concurrent versions: Save opens them"
                     yield Static(about, id="editor-about")
                 elif self.shot is not None:
                     s = self.shot
                     yield Static(
-                        f"from {s.robot_name}'s snapshot at ({s.pose.x:.1f}, {s.pose.y:.1f})"
+                        f"from {s.taken_by_text}'s snapshot at ({s.pose.x:.1f}, {s.pose.y:.1f})"
                     )
                 yield Label("Title")
                 yield Input(
@@ -178,7 +178,7 @@ class ConflictView(ConsoleScreen[None]):
             with Horizontal(id="versions"):
                 for i, v in enumerate(obj.versions):
                     with Vertical(classes="version"):
-                        head = Text(f"{i + 1}. by {v.author_name}", style="bold")
+                        head = Text(f"{i + 1}. by {v.author_text}", style="bold")
                         head.append(f" at {clock(v.edited_ms)}", style="dim")
                         yield Static(head)
                         if v.deleted:
@@ -219,7 +219,7 @@ class ConflictView(ConsoleScreen[None]):
         line.display = bool(new)
         if not new:
             return
-        who = ", ".join(dict.fromkeys(v.author_name for v in new))
+        who = ", ".join(dict.fromkeys(v.author_text for v in new))
         line.update(
             Text(
                 f"⚠ {who} changed it after this view opened: that version is not shown here"

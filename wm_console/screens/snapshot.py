@@ -43,7 +43,7 @@ class SnapshotViewer(ConsoleScreen[str | None]):
         info = Text()
         info.append("Snapshot ", style="bold")
         info.append(
-            f"by {s.robot_name} at {clock(s.taken_ms)} UTC, ({s.pose.x:.1f}, {s.pose.y:.1f})"
+            f"by {s.taken_by_text} at {clock(s.taken_ms)} UTC, ({s.pose.x:.1f}, {s.pose.y:.1f})"
         )
         if self.poi_label:
             info.append(f", {self.poi_label}")

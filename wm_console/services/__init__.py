@@ -31,6 +31,8 @@ from wm_console.services.models import (
     SnapshotsChanged,
     SnapshotView,
     StoredObject,
+    TrustView,
+    WriterView,
 )
 from wm_console.services.session import (
     PERMISSIONS,
@@ -67,4 +69,6 @@ __all__ = [
     "SnapshotView",
     "SnapshotsChanged",
     "StoredObject",
+    "TrustView",
+    "WriterView",
 ]

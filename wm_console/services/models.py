@@ -3,8 +3,12 @@
 Every model here is a frozen dataclass built by `wm_console.services.session.ConsoleSession`
 from the local store; widgets render them and never see records, keys or the network. Names
 are resolved to display names where the team info is held (``*_name`` fields fall back to the
-node id). Times are this node's view: ``*_ms`` are writers' wall clocks (display only),
-``last_heard_s`` is seconds since a peer was last heard (monotonic, from the node).
+node id). Who did something (``changed_by``, ``command_holder``, ``designated_by``,
+``set_by``, ``issued_by``, ``edited_by``, ``author``) is always the writer of the version
+shown (`WriterView`: verified from its certificate, or announced and marked unverified in the
+development mode), never the value's typed field of that name. Times are this node's view:
+``*_ms`` are writers' wall clocks (display only), ``last_heard_s`` is seconds since a peer was
+last heard (monotonic, from the node).
 
 Also here: the change notices `ConsoleSession.changes()` yields (past tense, coalesced: a
 notice merged with a later one of the same kind carries the union of what changed), and the
@@ -41,6 +45,43 @@ class ActionRefused(ActionError):
 
 class ActionFailed(ActionError):
     """The action is allowed but its input is bad or what it needs is not held here."""
+
+
+# -- writers and trust -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class WriterView:
+    """Who wrote a version: the member of its dot's origin, never a field the writer typed.
+
+    `verified`: the name and role are the member's certificate's (the version's signature
+    was checked against the team authority). Otherwise (the development mode, team key
+    only) they are what that node announced, and `text` says so."""
+
+    node_id: str
+    name: str
+    role: str = ""
+    verified: bool = False
+
+    @property
+    def text(self) -> str:
+        """``"commander (commander)"`` when verified, ``"commander (unverified)"`` if not."""
+        if not self.verified:
+            return f"{self.name} (unverified)"
+        return f"{self.name} ({self.role})" if self.role else self.name
+
+
+@dataclass(frozen=True, slots=True)
+class TrustView:
+    """Whose records this console's node believes (`ConsoleSession.trust`).
+
+    `verified`: every record's writer is checked (a member's credential); `title` is short
+    (the node view's title), `line` the node's own one-line description (`wmds status`)."""
+
+    verified: bool
+    title: str
+    line: str = ""
+    insecure: bool = False
 
 
 # -- people, nodes, alerts, operation ----------------------------------------------------------
@@ -89,24 +130,66 @@ class NodeStatus:
 
 @dataclass(frozen=True, slots=True)
 class AlertView:
+    """A node's alert; `set_by` is the writer of the version shown (who raised or cleared
+    it), `set_by_name` its name."""
+
     node_id: str
     node_name: str
     active: bool
     reason: str
     set_by: str
     set_by_name: str
+    set_by_writer: WriterView | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class OperationView:
-    """The operation indicator and who holds command."""
+    """The operation indicator and who holds command: the writers of the operation state
+    and of the command holder's record (never their typed fields)."""
 
     running: bool = False
-    changed_by: str = ""  # node id, "" if never set
+    changed_by: str = ""  # node id of who started or stopped it, "" if never set
     changed_by_name: str = ""
     command_holder: str = ""  # node id, "" if nobody holds command
     command_holder_name: str = ""
     holds_command: bool = False  # this console's node holds command
+    changed_by_writer: WriterView | None = None
+    command_holder_writer: WriterView | None = None
+
+    @property
+    def changed_text(self) -> str:
+        """``"started by commander (commander)"`` (``"stopped by ..."``); "" if never set."""
+        writer = self.changed_by_writer
+        if writer is None:
+            return ""
+        return f"{'started' if self.running else 'stopped'} by {writer.text}"
+
+    @property
+    def command_text(self) -> str:
+        """``"command: commander (commander)"``, ``"command: you"``, ``"command: nobody"``."""
+        holder = self.command_holder_writer
+        if holder is None:
+            return "command: nobody"
+        return "command: you" if self.holds_command else f"command: {holder.text}"
+
+    @property
+    def summary(self) -> str:
+        """What the operation indicator says beside its badge: who started (stopped) it and
+        who holds command, e.g. ``"started by commander (commander), who holds command"``
+        or ``"stopped by cmdr-1 (unverified) · command: you"`` (on the holder's console)."""
+        changed = self.changed_text
+        if not changed:
+            return self.command_text
+        holder = self.command_holder_writer
+        writer = self.changed_by_writer
+        if (
+            not self.holds_command
+            and holder is not None
+            and writer is not None
+            and holder.node_id == writer.node_id
+        ):
+            return f"{changed}, who holds command"
+        return f"{changed} · {self.command_text}"
 
 
 # -- pois --------------------------------------------------------------------------------------
@@ -123,10 +206,11 @@ class Poi:
     x: float
     y: float
     status: str
-    designated_by: str
+    designated_by: str  # the writer of the version shown: who designated it (or last changed it)
     designated_by_name: str
     distance: float | None = None  # metres to the robot the list was sorted for
     coverage: float | None = None  # fraction of known map cells around it (None: no map)
+    designated_by_writer: WriterView | None = None
     # What this view read of the POI: a change made from it supersedes exactly that.
     context: VersionVector = field(default=EMPTY, compare=False, repr=False)
 
@@ -136,7 +220,8 @@ class Poi:
 
 @dataclass(frozen=True, slots=True)
 class ObjectVersionView:
-    """One concurrent version of an object (`dot` identifies it for `resolve_object`)."""
+    """One concurrent version of an object (`dot` identifies it for `resolve_object`);
+    `author` is its writer (`author_writer`), `author_name` that writer's name."""
 
     dot: str
     author: str
@@ -147,6 +232,11 @@ class ObjectVersionView:
     hazard: bool = False
     edited_ms: int = 0
     error: str = ""  # why a version outside the ontology could not be read
+    author_writer: WriterView | None = None
+
+    @property
+    def author_text(self) -> str:
+        return self.author_writer.text if self.author_writer is not None else self.author_name
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,20 +249,27 @@ class StoredObject:
     hazard: bool
     notes: str
     notes_excerpt: str
-    edited_by: str
+    edited_by: str  # the writer of the version shown (`edited_by_writer`)
     edited_by_name: str
     edited_ms: int
     seen_ms: int  # when the snapshot it came from was taken (edited_ms if none is held)
     snapshot_id: str = ""
     x: float | None = None
     y: float | None = None
-    created_by: str = ""
     conflict: bool = False
     versions: tuple[ObjectVersionView, ...] = ()
     # What this view read: an edit or resolution made from it supersedes exactly these
     # versions (a version written meanwhile stays, as a conflict to resolve).
     context: VersionVector = field(default=EMPTY, compare=False, repr=False)
     written: str = ""  # returned by a save: the dot of the version it wrote
+    edited_by_writer: WriterView | None = None
+
+    @property
+    def edited_by_text(self) -> str:
+        """Who wrote the version shown: ``"analyst (analyst)"``, ``"analyst (unverified)"``."""
+        return (
+            self.edited_by_writer.text if self.edited_by_writer is not None else self.edited_by_name
+        )
 
     @property
     def unseen(self) -> tuple[ObjectVersionView, ...]:
@@ -185,7 +282,8 @@ class StoredObject:
 @dataclass(frozen=True, slots=True)
 class SnapshotView:
     """A snapshot for the map markers and the list; the full JPEG is read on demand
-    (`ConsoleSession.snapshot_jpeg`)."""
+    (`ConsoleSession.snapshot_jpeg`). `robot` and `robot_name` are who stored it (the
+    writer of its version, `taken_by_writer`), not the robot its value names."""
 
     snapshot_id: str
     robot: str
@@ -196,6 +294,13 @@ class SnapshotView:
     width: int
     height: int
     thumbnail: bytes = field(repr=False)
+    taken_by_writer: WriterView | None = None
+
+    @property
+    def taken_by_text(self) -> str:
+        """``"mapper (robot)"``, ``"mapper (unverified)"``."""
+        writer = self.taken_by_writer
+        return writer.text if writer is not None else self.robot_name
 
 
 # -- robots ------------------------------------------------------------------------------------
@@ -214,7 +319,8 @@ class CommandView:
     command_id: str
     kind: str
     poi: str = ""
-    issued_by: str = ""
+    issued_by: str = ""  # the writer of the command (`issued_by_writer`), "" if not known
+    issued_by_writer: WriterView | None = None
 
 
 @dataclass(frozen=True, slots=True)

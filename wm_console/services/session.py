@@ -16,6 +16,13 @@ Who may do what (`PERMISSIONS`):
   when the session was given one);
 - analyst and commander: update_object, resolve_object.
 
+Who wrote what is never a field the writer typed (``changed_by``, ``holder_name``, ``set_by``,
+``designated_by``, ``issued_by``, ``created_by``, ``edited_by``: deprecated, ignored). It is the
+writer of the version shown, the member of its dot's origin, which the store names
+(`WriterSource.writer`: `wmds.aio.Node.writer`, `wmds.api.client.RestStore.writer`): verified
+by its certificate in a team with an authority (`WriterView.verified`), else, in the
+development mode, the name that node announced, marked unverified. `trust()` says which.
+
 ``await session.start()`` (or ``async with``) subscribes the topics the console shows,
 publishes this node's team info, starts the grid subscriber and watches; `changes()` then
 yields coalesced past-tense notices (`NodesChanged`, `PoisChanged`, `MapChanged`, ...) for the
@@ -64,16 +71,19 @@ from wm_console.services.models import (
     SnapshotsChanged,
     SnapshotView,
     StoredObject,
+    TrustView,
+    WriterView,
     excerpt,
 )
+from wmds.core.errors import WmdsError
 from wmds.core.events import KeyChanged
 from wmds.core.vclock import EMPTY, VersionVector
 from wmds.services import objects as odb
 from wmds.services import ontology as o
 from wmds.services.grid import GridSubscriber, GridUpdate
-from wmds.services.snapshots import SnapshotStore
+from wmds.services.snapshots import Snapshot, SnapshotStore
 from wmds.services.store import ChangeStream, WorldStore
-from wmds.services.world import WorldModel, now_ms
+from wmds.services.world import Seen, WorldModel, now_ms, writer_id
 
 log = logging.getLogger("wm_console.services")
 
@@ -119,6 +129,20 @@ class PeerSource(Protocol):
     """What the session needs of a live node: its peers with their sync state."""
 
     def peers(self) -> list[Any]: ...  # `wmds.aio.node.PeerStatus`
+
+
+class WriterSource(Protocol):
+    """What a store may offer to name the writer of a version (`wmds.aio.Node`, and
+    `wmds.api.client.RestStore`): the verified member (``id``, ``name``, ``role``) writing
+    under a dot's origin, or None (the development mode, or not known yet). A store
+    without it is in the development mode: every writer shows as unverified."""
+
+    def writer(self, origin: str) -> Any: ...  # `wmds.security.team_policy.Member` | None
+
+
+DEV_TITLE = "dev mode: writers not verified"
+INSECURE_TITLE = "INSECURE: writers not verified"
+DEV_LINE = "development mode (team key only): writers are not verified"
 
 
 class ObjectInConflict(ActionFailed):
@@ -205,6 +229,7 @@ class ConsoleSession:
         self._tasks: list[asyncio.Task[None]] = []
         self._remove_grid_listener: Callable[[], None] | None = None
         self._started = False
+        self._trust: TrustView | None = None
 
     @property
     def node_id(self) -> str:
@@ -371,8 +396,12 @@ class ConsoleSession:
     # -- permissions -------------------------------------------------------------------------
 
     def holds_command(self) -> bool:
-        holder = self.world.command_holder()
-        return holder is not None and holder.holder == self.node_id
+        """This console's node holds command: it wrote the command holder's record held."""
+        seen = self.world.command_holder_seen()
+        return seen is not None and bool(seen.value.holder) and self._wrote(seen.origin)
+
+    def _wrote(self, origin: str) -> bool:
+        return writer_id(origin) == self.node_id
 
     def allowed(self, action: str) -> bool:
         """Whether `action` (a `PERMISSIONS` name) can be done now (for enabling buttons)."""
@@ -392,12 +421,8 @@ class ConsoleSession:
             who = " or ".join(f"the {r}" if r == "commander" else f"an {r}" for r in sorted(roles))
             raise ActionRefused(f"only {who} can {what} (this console is the {self.role}'s)")
         if needs_command and not self.holds_command():
-            holder = self.world.command_holder()
-            now = (
-                f"{holder.holder_name or holder.holder} holds it"
-                if holder is not None and holder.holder
-                else "nobody holds it"
-            )
+            holder = self._holder()
+            now = f"{holder.text} holds it" if holder is not None else "nobody holds it"
             raise ActionRefused(
                 f"only the commander holding command can {what}: assume command first ({now})"
             )
@@ -445,34 +470,58 @@ class ConsoleSession:
         return sorted(found, key=lambda n: (not n.is_self, n.name.lower(), n.node_id))
 
     def alerts(self, *, active_only: bool = True) -> list[AlertView]:
+        """Alerts; who set (or cleared) each is the writer of the version shown."""
         names = self._names()
-        return [
-            AlertView(
-                node,
-                names.get(node, node),
-                a.active,
-                a.reason,
-                a.set_by,
-                names.get(a.set_by, a.set_by),
+        writers = self._writer_lookup()
+        found = []
+        for node, seen in sorted(self.world.alerts_seen(active_only=active_only).items()):
+            writer = writers(seen.origin) if seen.origin else None
+            found.append(
+                AlertView(
+                    node,
+                    names.get(node, node),
+                    seen.value.active,
+                    seen.value.reason,
+                    writer.node_id if writer is not None else "",
+                    writer.name if writer is not None else "",
+                    writer,
+                )
             )
-            for node, a in sorted(self.world.alerts(active_only=active_only).items())
-        ]
+        return found
 
     def operation(self) -> OperationView:
-        state = self.world.operation()
-        holder = self.world.command_holder()
-        names = self._names()
-        changed_by = state.changed_by if state is not None else ""
-        holder_id = holder.holder if holder is not None else ""
-        holder_name = (holder.holder_name if holder is not None else "") or names.get(holder_id, "")
+        """The operation state and the command holder, each named by the writer of its
+        version: "started by commander (commander)", never a typed ``changed_by``."""
+        state = self.world.operation_seen()
+        writer = self._writer_lookup()
+        changed = writer(state.origin) if state is not None else None
+        held = self.world.command_holder_seen()
+        holder = writer(held.origin) if held is not None and held.value.holder else None
         return OperationView(
-            running=state is not None and state.running,
-            changed_by=changed_by,
-            changed_by_name=names.get(changed_by, changed_by),
-            command_holder=holder_id,
-            command_holder_name=holder_name or holder_id,
-            holds_command=bool(holder_id) and holder_id == self.node_id,
+            running=state is not None and state.value.running,
+            changed_by=changed.node_id if changed is not None else "",
+            changed_by_name=changed.name if changed is not None else "",
+            command_holder=holder.node_id if holder is not None else "",
+            command_holder_name=holder.name if holder is not None else "",
+            holds_command=held is not None and holder is not None and self._wrote(held.origin),
+            changed_by_writer=changed,
+            command_holder_writer=holder,
         )
+
+    def trust(self) -> TrustView:
+        """Whose records the node believes: every writer verified (a member's credential),
+        or the development mode, where the console marks every writer unverified."""
+        if self._trust is not None:
+            return self._trust
+        trust = self._read_trust()
+        if trust is not None:  # known for the node's lifetime: asked once
+            self._trust = trust
+            return trust
+        return TrustView(False, DEV_TITLE, DEV_LINE)  # the node cannot say now: believe nothing
+
+    def writer(self, origin: str) -> WriterView:
+        """Who writes under dot origin `origin` (`Record.dot.node`), as the console shows it."""
+        return self._writer(origin)
 
     def pois(self, robot: str | None = None, *, include_removed: bool = False) -> list[Poi]:
         """POIs numbered for display, sorted by distance to `robot` (this console's robot by
@@ -486,13 +535,14 @@ class ConsoleSession:
         held = {pid: read.value for pid, read in seen.items()}
         numbers = {pid: n for n, pid in enumerate(sorted(held, key=_poi_order), start=1)}
         origin = self._robot_location(robot)
-        names = self._names()
+        writers = self._writer_lookup()
         grid = self.grid_subscriber.grid
         found = []
         for pid, poi in held.items():
             if poi.status == "removed" and not include_removed:
                 continue
             distance = None if origin is None else math.hypot(poi.x - origin.x, poi.y - origin.y)
+            writer = writers(seen[pid].origin)
             found.append(
                 Poi(
                     poi_id=pid,
@@ -501,11 +551,12 @@ class ConsoleSession:
                     x=poi.x,
                     y=poi.y,
                     status=poi.status,
-                    designated_by=poi.designated_by,
-                    designated_by_name=names.get(poi.designated_by, poi.designated_by),
+                    designated_by=writer.node_id,
+                    designated_by_name=writer.name,
                     distance=distance,
                     coverage=None if grid is None else _coverage(grid, poi.x, poi.y),
                     context=seen[pid].context,
+                    designated_by_writer=writer,
                 )
             )
         return sorted(found, key=lambda p: (p.distance is None, p.distance or 0.0, p.number))
@@ -515,25 +566,27 @@ class ConsoleSession:
 
     def objects(self) -> list[StoredObject]:
         """Every object of interest held, most recently seen first."""
-        names = self._names()
+        writer = self._writer_lookup()
         shots = self._snapshot_times()
-        found = [_object_view(obj, names, shots) for obj in self.objects_db.list()]
+        found = [_object_view(obj, writer, shots) for obj in self.objects_db.list()]
         return sorted(
             (obj for obj in found if obj is not None), key=lambda x: (-x.seen_ms, x.object_id)
         )
 
     def object(self, object_id: str) -> StoredObject | None:
         obj = self.objects_db.get(object_id)
-        return None if obj is None else _object_view(obj, self._names(), self._snapshot_times())
+        if obj is None:
+            return None
+        return _object_view(obj, self._writer_lookup(), self._snapshot_times())
 
     def snapshots(self) -> list[SnapshotView]:
         """Every snapshot held, oldest first."""
-        names = self._names()
-        return [_snapshot_view(shot.snapshot_id, shot.value, names) for shot in self.shots.list()]
+        writer = self._writer_lookup()
+        return [_snapshot_view(shot, writer) for shot in self.shots.list()]
 
     def snapshot(self, snapshot_id: str) -> SnapshotView | None:
         shot = self.shots.get(snapshot_id)
-        return None if shot is None else _snapshot_view(snapshot_id, shot.value, self._names())
+        return None if shot is None else _snapshot_view(shot, self._writer_lookup())
 
     def snapshot_jpeg(self, snapshot_id: str) -> bytes | None:
         """The full JPEG of a snapshot (for the viewer), None if not held."""
@@ -580,7 +633,14 @@ class ConsoleSession:
         if not reason:
             raise ActionFailed("an alert needs a reason")
         alert = self._do(lambda: self.world.start_alert(reason))
-        return AlertView(self.node_id, self.name, True, alert.reason, self.node_id, self.name)
+        seen = self.world.alerts_seen(active_only=False).get(self.node_id)
+        writer = self.writer(seen.origin) if seen is not None and seen.origin else None
+        return AlertView(
+            self.node_id, self.name, True, alert.reason,
+            writer.node_id if writer is not None else self.node_id,
+            writer.name if writer is not None else self.name,
+            writer,
+        )  # fmt: skip
 
     def clear_own_alert(self) -> None:
         self._require("clear_own_alert")
@@ -661,7 +721,7 @@ class ConsoleSession:
         if poi is None or poi.status == "removed":
             raise ActionFailed(f"no POI {poi_id!r} is held here (or it was removed)")
         command = self._do(lambda: self.world.send_command(target, "goto_poi", poi=poi_id))
-        return _command_view(command)
+        return self._sent(target, command)
 
     def take_snapshot(self, robot: str | None = None, poi: str = "") -> CommandView:
         """Command `robot` to take a snapshot (for `poi`, its goal POI by default)."""
@@ -671,7 +731,7 @@ class ConsoleSession:
             status = self.world.status_of(target)
             poi = status.goal.poi if status is not None and status.goal is not None else ""
         command = self._do(lambda: self.world.send_command(target, "snapshot", poi=poi or None))
-        return _command_view(command)
+        return self._sent(target, command)
 
     def teleop(self, robot: str | None, linear: float, angular: float) -> None:
         """Drive `robot` at `linear` m/s and `angular` rad/s (send at a steady rate)."""
@@ -684,7 +744,8 @@ class ConsoleSession:
         self._require("stop_robot")
         target = self._commanded_robot(robot)
         self._do(lambda: self.world.teleop(target, 0.0, 0.0))
-        return _command_view(self._do(lambda: self.world.send_command(target, "stop")))
+        command = self._do(lambda: self.world.send_command(target, "stop"))
+        return self._sent(target, command)
 
     def set_initial_pose(
         self, robot: str | None, x: float, y: float, heading: float
@@ -695,7 +756,7 @@ class ConsoleSession:
         command = self._do(
             lambda: self.world.send_command(target, "initial_pose", x=x, y=y, heading=heading)
         )
-        return _command_view(command)
+        return self._sent(target, command)
 
     # -- analyst (and commander) -------------------------------------------------------------
 
@@ -753,7 +814,7 @@ class ConsoleSession:
         return self._saved_view(saved)
 
     def _saved_view(self, saved: odb.StoredObject) -> StoredObject:
-        view = _object_view(saved, self._names(), self._snapshot_times())
+        view = _object_view(saved, self._writer_lookup(), self._snapshot_times())
         assert view is not None  # a save writes a live version
         return replace(view, written="" if saved.written is None else str(saved.written))
 
@@ -781,9 +842,83 @@ class ConsoleSession:
             return None
 
     def _names(self) -> dict[str, str]:
-        names = {node: info.name for node, info in self.world.team().items()}
-        names.setdefault(self.node_id, self.name)
-        return names
+        return {node: name for node, (name, _) in self._announced().items()}
+
+    def _announced(self) -> dict[str, tuple[str, str]]:
+        """Name and role of every node as it announced them (its team info, else its
+        beacon; this console's own), by node id: never verified."""
+        announced = {peer.node_id: (peer.name, peer.role) for peer in self._peers()}
+        announced.update((node, (i.name, i.role)) for node, i in self.world.team().items())
+        announced.setdefault(self.node_id, (self.name, self.role))
+        return announced
+
+    def _verified(self, origin: str) -> WriterView | None:
+        """The store's verified member writing under `origin`, or None (not verified)."""
+        lookup = getattr(self.store, "writer", None)
+        if not callable(lookup):
+            return None
+        try:
+            member = lookup(origin)
+        except WmdsError:  # a stopped node, an unreachable one: nothing verified here
+            return None
+        if member is None:
+            return None
+        return WriterView(str(member.id), str(member.name), str(member.role), verified=True)
+
+    def _writer(
+        self, origin: str, announced: Mapping[str, tuple[str, str]] | None = None
+    ) -> WriterView:
+        """The writer under `origin`: the store's verified member, else the name the node
+        announced (`announced`, read now if not given; or its id), marked unverified."""
+        found = self._verified(origin)
+        if found is not None:
+            return found
+        node = writer_id(origin)
+        name, role = (self._announced() if announced is None else announced).get(node, ("", ""))
+        return WriterView(node, name or node, role, verified=False)
+
+    def _writer_lookup(self) -> Callable[[str], WriterView]:
+        """`_writer` for many versions: the announced names read once, if ever needed."""
+        announced: dict[str, tuple[str, str]] = {}
+
+        def lookup(origin: str) -> WriterView:
+            found = self._verified(origin)
+            if found is not None:
+                return found
+            if not announced:
+                announced.update(self._announced())
+            return self._writer(origin, announced)
+
+        return lookup
+
+    def _holder(self, announced: Mapping[str, tuple[str, str]] | None = None) -> WriterView | None:
+        """Who holds command: the writer of the command holder's record when it says held
+        (its `holder` is not ""), whatever node id that field names; None when released."""
+        seen = self.world.command_holder_seen()
+        if seen is None or not seen.value.holder:
+            return None
+        return self._writer(seen.origin, announced)
+
+    def _read_trust(self) -> TrustView | None:
+        """The store's trust mode, or None when it cannot say now (a node not started, an
+        attached node out of reach)."""
+        store = self.store
+        try:
+            member = getattr(store, "member", None)
+            line = str(getattr(store, "trust", "") or "")
+            insecure = bool(getattr(store, "insecure", False))
+            team = getattr(store, "team", None)
+            if not isinstance(team, str):
+                policy = getattr(store, "policy", None)
+                team = str(getattr(policy, "team", "") or "")
+        except WmdsError:
+            return None
+        if member is not None and callable(getattr(store, "writer", None)):
+            title = f"writers verified: team {team[:8]}" if team else "writers verified"
+            return TrustView(True, title, line or title)
+        if insecure:
+            return TrustView(False, INSECURE_TITLE, line or INSECURE_TITLE, insecure=True)
+        return TrustView(False, DEV_TITLE, line or DEV_LINE)
 
     def _robot_id(self, robot: str | None) -> str:
         """The node id of `robot` (an id or a name; this console's robot if None)."""
@@ -819,7 +954,7 @@ class ConsoleSession:
 
     def _robot_view(self, node_id: str, info: o.NodeInfo | None) -> RobotView:
         status = self.world.status_of(node_id)
-        command = self.world.command(node_id)
+        command = self.world.command_seen(node_id)
         ack = self.world.ack_of(node_id)
         goal = status.goal if status is not None else None
         return RobotView(
@@ -832,9 +967,21 @@ class ConsoleSession:
             goal=Pose(goal.x, goal.y) if goal is not None else None,
             goal_poi=goal.poi if goal is not None else "",
             path_progress=status.path_progress if status is not None else 0.0,
-            command=_command_view(command) if command is not None else None,
+            command=self._command_view(command) if command is not None else None,
             ack=AckView(ack.command_id, ack.state, ack.reason, ack.progress) if ack else None,
         )
+
+    def _command_view(self, seen: Seen[o.RobotCommand]) -> CommandView:
+        writer = self.writer(seen.origin)
+        command = seen.value
+        return CommandView(command.id, command.kind, command.poi or "", writer.node_id, writer)
+
+    def _sent(self, robot: str, command: o.RobotCommand) -> CommandView:
+        """The command this console just sent `robot`, named by its writer as held."""
+        seen = self.world.command_seen(robot)
+        if seen is not None and seen.value.id == command.id:
+            return self._command_view(seen)
+        return CommandView(command.id, command.kind, command.poi or "")  # replaced already
 
     def _snapshot_times(self) -> dict[str, int]:
         times = {}
@@ -872,59 +1019,67 @@ def _coverage(grid: Any, x: float, y: float) -> float:
     return float(np.count_nonzero(window != -1)) / float(window.size)
 
 
-def _command_view(command: o.RobotCommand) -> CommandView:
-    return CommandView(command.id, command.kind, command.poi or "", command.issued_by)
-
-
-def _snapshot_view(sid: str, value: o.SnapshotValue, names: Mapping[str, str]) -> SnapshotView:
+def _snapshot_view(shot: Snapshot, writer: Callable[[str], WriterView]) -> SnapshotView:
+    """A snapshot named by who stored it (its version's writer), not its typed `robot`."""
+    value = shot.value
+    taken_by = writer(shot.origin) if shot.origin else None
     return SnapshotView(
-        snapshot_id=sid,
-        robot=value.robot,
-        robot_name=names.get(value.robot, value.robot),
+        snapshot_id=shot.snapshot_id,
+        robot=taken_by.node_id if taken_by is not None else "",
+        robot_name=taken_by.name if taken_by is not None else "?",
         pose=Pose(value.x, value.y, value.heading),
         poi=value.poi,
         taken_ms=value.taken_ms,
         width=value.width,
         height=value.height,
         thumbnail=value.thumb,
+        taken_by_writer=taken_by,
     )
 
 
 def _object_view(
-    obj: odb.StoredObject, names: Mapping[str, str], shots: Mapping[str, int]
+    obj: odb.StoredObject, writer: Callable[[str], WriterView], shots: Mapping[str, int]
 ) -> StoredObject | None:
+    """The view of an object: each version named by its writer (`writer` of its dot's
+    origin), never by its typed ``edited_by``/``created_by``."""
+    writers = [writer(v.dot.node) for v in obj.versions]
     versions = tuple(
         ObjectVersionView(
             dot=str(v.dot),
-            author=v.author,
-            author_name=names.get(v.author, v.author),
+            author=w.node_id,
+            author_name=w.name,
             deleted=v.deleted,
             title=v.value.title if v.value is not None else "",
             notes=v.value.notes if v.value is not None else "",
             hazard=v.value.hazard if v.value is not None else False,
             edited_ms=v.value.edited_ms if v.value is not None else 0,
             error=v.error,
+            author_writer=w,
         )
-        for v in obj.versions
+        for v, w in zip(obj.versions, writers, strict=True)
     )
-    value = obj.value or next((v.value for v in obj.versions if v.value is not None), None)
-    if value is None:
+    # the winner's value, or (the winner deleted) the first live version's
+    shown = next((i for i, v in enumerate(obj.versions) if v.value is not None), None)
+    if shown is None:
         return None
+    value = obj.versions[shown].value
+    assert value is not None
+    edited = writers[shown]
     return StoredObject(
         object_id=obj.object_id,
         title=value.title,
         hazard=value.hazard,
         notes=value.notes,
         notes_excerpt=excerpt(value.notes),
-        edited_by=value.edited_by,
-        edited_by_name=names.get(value.edited_by, value.edited_by),
+        edited_by=edited.node_id,
+        edited_by_name=edited.name,
         edited_ms=value.edited_ms,
         seen_ms=shots.get(value.snapshot, value.edited_ms),
         snapshot_id=value.snapshot,
         x=value.x,
         y=value.y,
-        created_by=value.created_by,
         conflict=obj.conflict is not None,
         versions=versions,
         context=obj.context,
+        edited_by_writer=edited,
     )

@@ -1,5 +1,6 @@
 """`OperationIndicator`: red while the operation is stopped, green while it runs, with who
-holds command; docked on every screen of the console."""
+started or stopped it and who holds command (the writers of those records, as the session
+names them: `OperationView.summary`); docked on every screen of the console."""
 
 from __future__ import annotations
 
@@ -26,10 +27,5 @@ class OperationIndicator(Static):
         self.set_class(not operation.running, "-stopped")
         label = " ● OPERATION RUNNING " if operation.running else " ■ OPERATION STOPPED "
         text = Text(label, style="bold")
-        holder = operation.command_holder_name
-        if holder:
-            mine = " (you)" if operation.holds_command else ""
-            text.append(f" command: {holder}{mine} ")
-        else:
-            text.append(" command: nobody ")
+        text.append(f" {operation.summary} ")
         self.update(text)

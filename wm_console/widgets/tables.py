@@ -10,7 +10,7 @@ from rich.text import Text
 from textual.message import Message
 from textual.widgets import DataTable
 
-from wm_console.services import NodeStatus, Poi, SnapshotView, StoredObject
+from wm_console.services import NodeStatus, Poi, SnapshotView, StoredObject, TrustView
 
 ROLE_SHORT = {"commander": "cmdr", "operator": "oper", "analyst": "anlst", "robot": "robot"}
 
@@ -98,10 +98,20 @@ class ModelTable(DataTable[Text | str]):
 
 class NodeList(ModelTable):
     """Every node of the team: name, alert (the row's name highlighted while active), role,
-    last heard, caught up (``yes`` or ``-N`` updates behind), the alert's reason."""
+    last heard, caught up (``yes`` or ``-N`` updates behind), the alert's reason. Its title
+    (on its top border) says whose records the node believes (`show_trust`)."""
 
     COLUMNS = ("Node", "Alert", "Role", "Heard", "Sync", "Reason")
     shown: tuple[NodeStatus, ...] = ()  # as last shown: "clear all" clears these alerts
+    trust: TrustView | None = None
+
+    def show_trust(self, trust: TrustView) -> None:
+        """Title the list with the trust mode: verified writers, or a warning."""
+        self.trust = trust
+        style = "green" if trust.verified else "bold black on yellow"
+        if trust.insecure:
+            style = "bold white on red"
+        self.border_title = Text(f" {trust.title} ", style=style)
 
     def show(self, nodes: Sequence[NodeStatus]) -> None:
         self.shown = tuple(nodes)
@@ -162,7 +172,8 @@ class SnapshotList(ModelTable):
 
 
 class ObjectsTable(ModelTable):
-    """The Stored Objects table: title, hazard, notes excerpt, who edited last, when seen."""
+    """The Stored Objects table: title, hazard, notes excerpt, who wrote the version shown
+    (`StoredObject.edited_by_text`), when seen."""
 
     COLUMNS = ("Title", "Hazard", "Notes", "Edited by", "Seen")
 
@@ -174,6 +185,6 @@ class ObjectsTable(ModelTable):
                 title = Text(f"⚠ {o.title} ({len(o.versions)} versions)", style="bold yellow")
             hazard = Text("HAZARD", style="bold white on red") if o.hazard else Text("no")
             rows.append(
-                (o.object_id, [title, hazard, o.notes_excerpt, o.edited_by_name, clock(o.seen_ms)])
+                (o.object_id, [title, hazard, o.notes_excerpt, o.edited_by_text, clock(o.seen_ms)])
             )
         self.set_rows(rows)

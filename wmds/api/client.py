@@ -37,6 +37,13 @@ What differs from an embedded node (`wmds.aio.Node`):
   `TopicHandle.delete` would write one more tombstone); a `delete` with a context always
   writes its tombstone. Tombstone *siblings* of a live key are kept, as records whose value
   is None.
+* **Writers are remembered from what was read.** Every version the API returns names its
+  ``writer`` (``{"id", "name", "role", "verified"}``: the member of its dot's origin). The
+  store keeps the latest one seen per origin, from reads, writes and watch events, and
+  `writer(origin)` answers as `wmds.aio.Node.writer` does: the verified member (name and
+  role from its certificate), or None when the node did not verify it (the development
+  mode: the name and role are what the writer announced, `writer_info` has them) or no
+  version of that origin was read here yet.
 * **Watches** (`RestWatch`) read the server-sent event stream of ``.../watch`` with an
   `httpx.AsyncClient` in a task of the caller's event loop. A dropped connection is retried
   with exponential backoff (logged on the ``wmds.api.client`` logger); after a reconnection
@@ -84,6 +91,7 @@ from wmds.core.events import KeyChanged
 from wmds.core.ids import Value, check_key, check_prefix, check_topic
 from wmds.core.record import Entry, Record
 from wmds.core.vclock import VersionVector
+from wmds.security.team_policy import Member
 
 log = logging.getLogger("wmds.api.client")
 
@@ -91,6 +99,7 @@ DEFAULT_TIMEOUT = 10.0  # s for one request
 BACKOFF_MIN_S = 0.25  # first wait before reconnecting a watch
 BACKOFF_MAX_S = 5.0  # longest wait between two reconnection attempts
 WATCH_READ_TIMEOUT_S = 3 * KEEPALIVE_S  # silence after which a watch stream counts as dropped
+WRITERS_MAX = 4096  # origins whose writer is remembered (the oldest seen is forgotten first)
 
 _NO_CONTEXT = VersionVector()
 _T = TypeVar("_T")
@@ -191,6 +200,36 @@ def record_is_tombstone(item: dict[str, Any]) -> bool:
         if sibling.get("dot") == written:
             return bool(sibling.get("tombstone"))
     return False
+
+
+def writer_from_json(writer: Any) -> dict[str, Any] | None:
+    """A version's ``writer`` JSON, checked: ``{"id", "name", "role", "verified"}`` with
+    strings and a bool (None when it is missing or malformed)."""
+    if not isinstance(writer, dict):
+        return None
+    fields = {name: writer.get(name) for name in ("id", "name", "role")}
+    if not all(isinstance(value, str) for value in fields.values()) or not fields["id"]:
+        return None
+    verified = writer.get("verified")
+    return {**fields, "verified": verified is True}
+
+
+def writers_of(item: Any) -> dict[str, dict[str, Any]]:
+    """The writer of each version of an item or watch event, by its dot's origin."""
+    found: dict[str, dict[str, Any]] = {}
+    if not isinstance(item, dict):
+        return found
+    versions = [item, *(v for v in item.get("siblings") or () if isinstance(v, dict))]
+    for version in versions:
+        writer = writer_from_json(version.get("writer"))
+        dot = version.get("dot")
+        if writer is None or not isinstance(dot, str):
+            continue
+        try:
+            found[parse_dot(dot).node] = writer
+        except ValueError:
+            continue
+    return found
 
 
 def change_from_json(event: dict[str, Any]) -> KeyChanged:
@@ -326,6 +365,7 @@ class RestStore:
         except (httpx.InvalidURL, ValueError) as exc:
             raise RestStoreError(f"not a node URL: {url!r} ({exc})", url=url) from None
         self._info: dict[str, Any] | None = None
+        self._writers: dict[str, dict[str, Any]] = {}  # origin -> writer JSON, oldest first
         self._watches: set[RestWatch] = set()
         self._lock = threading.Lock()
         self._closed = False
@@ -416,6 +456,66 @@ class RestStore:
         self._info = info
         return info
 
+    @property
+    def member(self) -> Member | None:
+        """The team member the node runs as (its credential's), or None in the development
+        mode (team key only), as ``GET /api/v1/node`` said (cached; `status` reads it again)."""
+        found = self._node_info().get("member")
+        if not isinstance(found, dict):
+            return None
+        fields = [found.get(name, "") for name in ("id", "name", "role", "robot")]
+        if not all(isinstance(value, str) for value in fields) or not fields[0]:
+            return None
+        return Member(*fields)
+
+    @property
+    def team(self) -> str:
+        """The team id of the node's member ("" in the development mode)."""
+        found = self._node_info().get("member")
+        team = found.get("team") if isinstance(found, dict) else None
+        return team if isinstance(team, str) else ""
+
+    @property
+    def trust(self) -> str:
+        """One line on whose records the node believes (`wmds.aio.Node.trust`)."""
+        return str(self._node_info().get("trust") or "")
+
+    @property
+    def insecure(self) -> bool:
+        """True when the node's datagrams are neither encrypted nor authenticated."""
+        return bool(self._node_info().get("insecure"))
+
+    def writer(self, origin: str) -> Member | None:
+        """The verified member who writes under dot origin `origin` (`Record.dot.node`), as
+        the node said of a version of it read here (`wmds.aio.Node.writer`): None when the
+        node does not verify writers (the development mode), or when nothing it wrote has
+        been read through this store yet. Its robot is not in the API's answer: ""."""
+        found = self.writer_info(origin)
+        if found is None or not found["verified"]:
+            return None
+        return Member(found["id"], found["name"], found["role"])
+
+    def writer_info(self, origin: str) -> dict[str, Any] | None:
+        """The ``writer`` JSON the node gave last for a version of origin `origin`:
+        ``{"id", "name", "role", "verified"}`` (a copy), or None. With ``verified`` false
+        the name and role are the ones the writer announced, not a certificate's."""
+        with self._lock:
+            found = self._writers.get(origin)
+        return None if found is None else dict(found)
+
+    def remember_writers(self, item: Any) -> None:
+        """Keep the writer of every version of an item or watch event (by origin)."""
+        found = writers_of(item)
+        if not found:
+            return
+        with self._lock:
+            writers = self._writers
+            for origin, writer in found.items():
+                writers.pop(origin, None)
+                writers[origin] = writer
+            while len(writers) > WRITERS_MAX:
+                del writers[next(iter(writers))]
+
     def peers(self) -> list[dict[str, Any]]:
         """The node's peers now: id, name, role, address, last_heard_s, sync per topic."""
         return list(self.status().get("peers") or [])
@@ -483,6 +583,7 @@ class RestTopic:
         item = self.store.request(
             "PUT", self._path(key), body=to_json(value), headers=self._headers(key, context)
         )
+        self.store.remember_writers(item)
         record = self._decoded(lambda: written_record(item))
         if record is None:
             raise RestStoreError(
@@ -507,6 +608,7 @@ class RestTopic:
             if exc.status == 404 and not isinstance(exc, RestNotSubscribedError):
                 return None
             raise
+        self.store.remember_writers(item)
         return self._decoded(lambda: written_record(item, tombstone=True))
 
     def get(self, key: str) -> Entry | None:
@@ -518,6 +620,7 @@ class RestTopic:
             if exc.status == 404 and not isinstance(exc, RestNotSubscribedError):
                 return None
             raise
+        self.store.remember_writers(item)
         return self._decoded(lambda: entry_from_json(item))
 
     def keys(self, prefix: str = "/") -> list[str]:
@@ -715,6 +818,7 @@ class RestWatch:
                                 if "closed" in event and "topic" not in event:
                                     problem = f"the node closed the stream: {event['closed']}"
                                     break
+                                store.remember_writers(event)
                                 change = change_from_json(event)
                                 if event.get("value_omitted"):
                                     change = await self._complete(http, change)
@@ -756,7 +860,9 @@ class RestWatch:
             return None
         if got.status_code >= 400:
             raise self.store.refusal(got)
-        return KeyChanged(self.topic, change.key, entry_from_json(got.json()), change.local)
+        item = got.json()
+        self.store.remember_writers(item)
+        return KeyChanged(self.topic, change.key, entry_from_json(item), change.local)
 
     async def _catch_up(self, http: httpx.AsyncClient) -> None:
         """After a reconnection: report every key under the prefix as it is now, and the
@@ -774,7 +880,9 @@ class RestWatch:
                 continue
             if got.status_code >= 400:
                 raise self.store.refusal(got)
-            self._push(KeyChanged(self.topic, key, entry_from_json(got.json()), False))
+            item = got.json()
+            self.store.remember_writers(item)
+            self._push(KeyChanged(self.topic, key, entry_from_json(item), False))
         for key in sorted(self._live - set(keys)):
             if key not in self._pending:
                 self._push(KeyChanged(self.topic, key, None, False))

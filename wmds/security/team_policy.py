@@ -176,7 +176,9 @@ class TeamPolicy:
         if self.me is None:
             return "this node has no member credential: none of its writes would be taken"
         if self.revoked(self.me.member):
-            return f"member {self.me.name} ({self.me.member}) is revoked: the team refuses its writes"
+            return (
+                f"member {self.me.name} ({self.me.member}) is revoked: the team refuses its writes"
+            )
         named = parse_member_key(key) if topic == TEAM_TOPIC else None
         if named is not None:  # its own certificate; any revocation the authority signed
             if named[1] == "cert" and named[0] != self.me.member:

@@ -27,7 +27,7 @@ from wmds.core.record import Entry, Record
 from wmds.core.vclock import EMPTY, VersionVector
 from wmds.services import ontology as o
 from wmds.services.store import WorldStore
-from wmds.services.world import Changes, WorldModel, now_ms
+from wmds.services.world import Changes, WorldModel, now_ms, writer_id
 
 EDITABLE = ("title", "notes", "hazard", "snapshot", "x", "y")
 
@@ -63,8 +63,10 @@ class ObjectVersion:
 
     @property
     def author(self) -> str:
-        """Who wrote this version: its `edited_by`, or the writing node for a tombstone."""
-        return self.value.edited_by if self.value is not None else self.dot.node
+        """Who wrote this version: the node (member) id of its dot's origin, which the
+        version's signature proves in a team with an authority; never its typed
+        `edited_by` (deprecated, ignored)."""
+        return writer_id(self.dot.node)
 
     @property
     def deleted(self) -> bool:

@@ -40,6 +40,22 @@ SEGMENT = r"[A-Za-z0-9._:@+=~-]+"  # one key segment (wmds.core.ids)
 _JPEG_MAGIC = b"\xff\xd8\xff"
 
 
+# The typed writer fields (issue 13): DEPRECATED, optional and ignored. Who wrote a version is
+# its writer, the member of its dot's origin (verified by its signature in a team with an
+# authority), never a field the writer typed. This version's services still write them, for
+# nodes of the previous version, which require them; the next stops writing them and the one
+# after removes them (docs/ontology.md, "Writers are derived, not typed").
+WRITER_FIELDS: dict[str, tuple[str, ...]] = {
+    "Alert": ("set_by",),
+    "OperationState": ("changed_by",),
+    "CommandHolder": ("holder_name",),
+    "Poi": ("designated_by",),
+    "RobotCommand": ("issued_by",),
+    "Velocity": ("issued_by",),
+    "ObjectOfInterest": ("created_by", "edited_by"),
+}
+
+
 class OntologyError(ValueError):
     """A key or value does not follow the team ontology; the message names topic, key, field."""
 
@@ -121,7 +137,7 @@ class Alert(Schema):
 
     active: bool
     reason: Text = ""
-    set_by: NodeId
+    set_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
 
 
 # -- operation ---------------------------------------------------------------------------------
@@ -131,14 +147,14 @@ class OperationState(Schema):
     """`operation` /state: whether the operation runs."""
 
     running: bool
-    changed_by: NodeId
+    changed_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
 
 
 class CommandHolder(Schema):
     """`operation` /command: who holds command ("" when nobody does)."""
 
-    holder: NodeRef
-    holder_name: Text = ""
+    holder: NodeRef  # "" when released; who holds command is this version's writer
+    holder_name: Text = ""  # DEPRECATED (see WRITER_FIELDS)
 
 
 # -- pois --------------------------------------------------------------------------------------
@@ -150,7 +166,7 @@ class Poi(Schema):
     x: Coord
     y: Coord
     label: Text
-    designated_by: NodeId
+    designated_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
     status: PoiStatus = "open"
 
 
@@ -166,7 +182,7 @@ class RobotCommand(Schema):
     x: Coord | None = None
     y: Coord | None = None
     heading: Heading | None = None
-    issued_by: NodeId
+    issued_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
 
     @model_validator(mode="after")
     def _check(self) -> RobotCommand:
@@ -215,7 +231,7 @@ class Velocity(Schema):
 
     linear: Speed  # m/s
     angular: Speed  # rad/s
-    issued_by: NodeId
+    issued_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
     seq: Annotated[int, Field(ge=0, lt=2**63)]
 
 
@@ -300,8 +316,8 @@ class ObjectOfInterest(Schema):
     snapshot: IdRef = ""
     x: Coord | None = None
     y: Coord | None = None
-    created_by: NodeId
-    edited_by: NodeId
+    created_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
+    edited_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
     edited_ms: Millis  # the editor's wall clock: for display only
 
     @model_validator(mode="after")

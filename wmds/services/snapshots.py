@@ -58,8 +58,12 @@ class ImageTooLarge(SnapshotError):
 
 @dataclass(frozen=True, slots=True)
 class Snapshot:
+    """A snapshot held; `origin` is its version's dot origin (`writer_id` names the member
+    who stored it, which the typed `value.robot` may not be), "" when not read from a store."""
+
     snapshot_id: str
     value: o.SnapshotValue
+    origin: str = ""
 
     @property
     def jpeg(self) -> bytes:
@@ -115,8 +119,8 @@ class SnapshotStore:
         return Snapshot(snapshot_id, value)
 
     def get(self, snapshot_id: str) -> Snapshot | None:
-        value = self.world.read(o.SNAPSHOTS, o.snapshot_key(snapshot_id), o.SnapshotValue)
-        return None if value is None else Snapshot(snapshot_id, value)
+        seen = self.world.read_seen(o.SNAPSHOTS, o.snapshot_key(snapshot_id), o.SnapshotValue)
+        return None if seen is None else Snapshot(snapshot_id, seen.value, seen.origin)
 
     def ids(self) -> builtins.list[str]:
         return [

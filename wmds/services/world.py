@@ -27,6 +27,7 @@ from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
 from wmds.core.record import Entry, Record
 from wmds.core.vclock import VersionVector
+from wmds.security.authority import origin_member
 from wmds.services import ontology as o
 from wmds.services.store import ChangeStream, TopicStore, WorldStore
 
@@ -42,10 +43,20 @@ def now_ms() -> int:
 
 @dataclass(frozen=True, slots=True)
 class Seen(Generic[T]):
-    """A value as read, with the context of that read (hand it back to write over it)."""
+    """A value as read, with the context of that read (hand it back to write over it) and
+    the origin of the version it is (`origin`, its dot's node: `writer_id` names the member
+    who wrote it; "" when not known)."""
 
     value: T
     context: VersionVector
+    origin: str = ""
+
+
+def writer_id(origin: str) -> str:
+    """The node (member) id that writes under dot origin `origin` (`Record.dot.node`): the
+    origin itself, or the node id of a later epoch's origin ``<node id>.<epoch>``. Who wrote
+    a version is this, never a field of its value (the ontology's `WRITER_FIELDS`)."""
+    return origin_member(origin)
 
 
 class WorldModel:
@@ -100,6 +111,14 @@ class WorldModel:
         if entry is None or entry.value is None:
             return None
         return _as(model, o.parse(topic, key, entry.value))
+
+    def read_seen(self, topic: str, key: str, model: type[M]) -> Seen[M] | None:
+        """`read`, with the context of the read and the origin of the winner (its writer)."""
+        entry = self.get(topic, key)
+        value = self.read(topic, key, model, entry)
+        if entry is None or value is None:
+            return None
+        return Seen(value, entry.context, entry.winner.dot.node)
 
     def read_all(self, topic: str, key: str, model: type[M]) -> list[M]:
         """Every live sibling's value as `model`, winner first (one unless in conflict)."""
@@ -205,14 +224,14 @@ class WorldModel:
         if entry is None:
             return None
         versions = [
-            _as(o.Alert, o.parse(o.ALERTS, key, version.value))
+            (_as(o.Alert, o.parse(o.ALERTS, key, version.value)), version.dot.node)
             for version in entry.versions
             if version.value is not None
         ]
-        active = [alert for alert in versions if alert.active]
+        active = [(alert, origin) for alert, origin in versions if alert.active]
         if active:
-            return Seen(active[0], entry.context)
-        return Seen(versions[0], entry.context) if versions else None
+            return Seen(active[0][0], entry.context, active[0][1])
+        return Seen(versions[0][0], entry.context, versions[0][1]) if versions else None
 
     def alerts(self, *, active_only: bool = True) -> dict[str, o.Alert]:
         return {node: seen.value for node, seen in self.alerts_seen(active_only).items()}
@@ -258,6 +277,10 @@ class WorldModel:
     def operation(self) -> o.OperationState | None:
         return self.read(o.OPERATION, o.STATE_KEY, o.OperationState)
 
+    def operation_seen(self) -> Seen[o.OperationState] | None:
+        """The operation state with the origin of its version: who started or stopped it."""
+        return self.read_seen(o.OPERATION, o.STATE_KEY, o.OperationState)
+
     @property
     def running(self) -> bool:
         state = self.operation()
@@ -282,6 +305,12 @@ class WorldModel:
 
     def command_holder(self) -> o.CommandHolder | None:
         return self.read(o.OPERATION, o.COMMAND_KEY, o.CommandHolder)
+
+    def command_holder_seen(self) -> Seen[o.CommandHolder] | None:
+        """The command holder's record with the origin of its version. Command is held when
+        `holder` is not "", and whoever holds it is that version's writer (`writer_id` of
+        `origin`), not the `holder` it names."""
+        return self.read_seen(o.OPERATION, o.COMMAND_KEY, o.CommandHolder)
 
     # -- pois ------------------------------------------------------------------------------
 
@@ -329,7 +358,7 @@ class WorldModel:
             poi = self._listed(o.POIS, key, o.Poi, entry)
             if entry is None or poi is None or (poi.status == "removed" and not include_removed):
                 continue
-            found[o.key_param(o.POIS, key, "id")] = Seen(poi, entry.context)
+            found[o.key_param(o.POIS, key, "id")] = Seen(poi, entry.context, entry.winner.dot.node)
         return found
 
     # -- commands --------------------------------------------------------------------------
@@ -347,6 +376,10 @@ class WorldModel:
 
     def command(self, robot: str) -> o.RobotCommand | None:
         return self.read(o.COMMANDS, o.command_key(robot), o.RobotCommand)
+
+    def command_seen(self, robot: str) -> Seen[o.RobotCommand] | None:
+        """A robot's latest command with the origin of its version: who issued it."""
+        return self.read_seen(o.COMMANDS, o.command_key(robot), o.RobotCommand)
 
     def ack(
         self, command_id: str, state: o.AckState, *, reason: str = "", progress: float = 0.0,
