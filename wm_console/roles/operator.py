@@ -75,7 +75,7 @@ class OperatorScreen(RoleScreen):
         self.map_view.focus()
 
     def ready_text(self) -> str:
-        robot = self.session.robot or "no robot (start with --robot NAME)"
+        robot = self.session.robot_label or "no robot (start with --robot NAME)"
         return f"Operating {robot}. w/a/s/d drive, space stop, g go to POI, n snapshot, ? help"
 
     # -- refreshing --------------------------------------------------------------------------

@@ -601,6 +601,15 @@ class ConsoleSession:
                 found.append(self._robot_view(node_id, info))
         return sorted(found, key=lambda r: (r.name.lower(), r.node_id))
 
+    @property
+    def robot_label(self) -> str | None:
+        """This console's robot by name when its team info is held (a credential binds an
+        operator to the robot's member id), else as given; None without a robot."""
+        if not self.robot:
+            return None
+        view = self.robot_view()
+        return view.name if view is not None and view.name else self.robot
+
     def robot_view(self, robot: str | None = None) -> RobotView | None:
         """One robot (this console's by default), None if it is not known here."""
         try:
