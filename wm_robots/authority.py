@@ -20,26 +20,10 @@ credential refuses a writer it cannot name (no certificate held for the origin).
 
 from __future__ import annotations
 
-from typing import Protocol
+from wmds.services.rules import Writer
 
 COMMANDER = "commander"
 OPERATOR = "operator"
-
-
-class Writer(Protocol):
-    """What is read of a verified writer (`wmds.security.team_policy.Member`)."""
-
-    @property
-    def id(self) -> str: ...
-
-    @property
-    def name(self) -> str: ...
-
-    @property
-    def role(self) -> str: ...
-
-    @property
-    def robot(self) -> str: ...
 
 
 def _who(writer: Writer) -> str:
