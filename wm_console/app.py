@@ -3,36 +3,31 @@
 The app owns no business logic. It starts the `ConsoleSession` it is given (a session over an
 embedded `wmds.aio.Node` started in this loop, or over an injected store in tests), switches to
 the role's mode, and runs one worker that turns `ConsoleSession.changes()` into `WorldChanged`
-messages for every screen of the stack. SIGTERM and SIGHUP (a dropped SSH link) make it exit
-through `loop.add_signal_handler`, so the terminal is always restored.
+messages for every screen of the stack. SIGTERM and SIGHUP, and a terminal that goes away (a
+dropped SSH link, a closed window: EOF, EIO or POLLHUP on the tty, with or without a SIGHUP),
+make it exit through ``App.exit``, which restores a terminal still there and stops the node
+(`on_exit`); if that takes over `EXIT_GRACE` seconds the process ends at once
+(`wm_console.hangup`).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import os
 import signal
-import threading
-import time
 from collections.abc import Awaitable, Callable
 from typing import Any, ClassVar
 
 from textual import work
 from textual.app import App
 from textual.binding import Binding, BindingType
+from textual.driver import Driver
 
+from wm_console.hangup import EXIT_GRACE, ExitGuard, driver_class_for
 from wm_console.roles import SCREENS
 from wm_console.services import ConsoleSession
 from wm_console.widgets.events import WorldChanged
 
 EXIT_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
-# After SIGTERM or SIGHUP the app has this long to exit cleanly, then the process ends at once.
-# When the terminal itself went away (a dropped SSH link closes the pty), Textual's writer
-# thread can die on EIO and the app's exit then waits forever on its output queue. Nothing is
-# lost by ending the process: local writes are on disk when made, and received records are
-# saved within 50 ms or fetched again from peers.
-EXIT_GRACE = 3.0
 
 
 class ConsoleApp(App[int]):
@@ -57,34 +52,33 @@ class ConsoleApp(App[int]):
         self._close_session = close_session
         self._on_exit = on_exit
         self._handle_signals = handle_signals
-        self._signals: list[signal.Signals] = []
+        self._guard = ExitGuard(self._exit_on_signal, EXIT_GRACE)
         self.sub_title = f"{session.role}: {session.name}"
 
+    def get_driver_class(self) -> type[Driver]:
+        return driver_class_for(super().get_driver_class())
+
     async def on_mount(self) -> None:
+        self._install_guard()  # first: a SIGTERM or a hang-up while the session starts works
         await self.session.start()
-        self._install_signals()
         screen_class = SCREENS[self.role]
         self.add_mode(self.role, lambda: screen_class(self.session))
         await self.switch_mode(self.role)
         self.pump_changes()
 
-    def _install_signals(self) -> None:
+    def _install_guard(self) -> None:
         wanted = self._handle_signals
         if wanted is None:
             wanted = not self.is_headless
-        if not wanted:
-            return
-        loop = asyncio.get_running_loop()
-        for signum in EXIT_SIGNALS:
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.add_signal_handler(signum, self._signalled, signum)
-                self._signals.append(signum)
+        if wanted or not self.is_headless:
+            signals = EXIT_SIGNALS if wanted else ()
+            self._guard.install(asyncio.get_running_loop(), signals)
 
-    def _signalled(self, signum: signal.Signals) -> None:
-        code = 128 + int(signum)
-        threading.Thread(
-            target=_end_after, args=(EXIT_GRACE, code), name="exit-watchdog", daemon=True
-        ).start()
+    def terminal_gone(self) -> None:
+        """The terminal went away (`HangupDriver`, from its thread): exit as on SIGHUP."""
+        self._guard.hang_up()
+
+    def _exit_on_signal(self, code: int) -> None:
         self.exit(code)
 
     @work(exclusive=True, group="changes")
@@ -101,22 +95,14 @@ class ConsoleApp(App[int]):
         await self.shutdown()
 
     async def shutdown(self) -> None:
-        """Remove the signal handlers, close the session, run `on_exit` (once)."""
-        loop = asyncio.get_running_loop()
-        for signum in self._signals:
-            with contextlib.suppress(Exception):
-                loop.remove_signal_handler(signum)
-        self._signals.clear()
-        if self._close_session:
-            self._close_session = False
-            await self.session.close()
-        on_exit, self._on_exit = self._on_exit, None
-        if on_exit is not None:
-            await on_exit()
-
-
-def _end_after(seconds: float, code: int) -> None:
-    """End the process with `code` if it is still running after `seconds` (a daemon thread:
-    a clean exit before then ends it first)."""
-    time.sleep(seconds)
-    os._exit(code)
+        """Close the session, run `on_exit` (once), restore the signal handlers (a signal
+        meanwhile still ends the process within `EXIT_GRACE`)."""
+        try:
+            if self._close_session:
+                self._close_session = False
+                await self.session.close()
+            on_exit, self._on_exit = self._on_exit, None
+            if on_exit is not None:
+                await on_exit()
+        finally:
+            self._guard.uninstall()

@@ -2,6 +2,7 @@
 a running node's REST API), run the `ConsoleApp`.
 
 ``wm-console --role commander|operator|analyst [--robot NAME] [--name NAME] [node options]``;
+``--serve HOST:PORT`` (with ``--attach``) serves it to web browsers instead (`wm_console.serve`);
 the node options are those of ``wmds run`` (`wmds.node_options`). Bad arguments: one line on
 stderr, exit status 2. A node that cannot start: one line, exit status 1.
 """
@@ -14,6 +15,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
+from wm_console.serve import SERVE_HELP, serve_address, serve_requirement
 from wmds.node_options import (
     NodeOptionError,
     add_node_options,
@@ -57,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
         " or node.json (they hold its URL and token), or its URL http://HOST:PORT (then the"
         " token comes from $WMDS_TOKEN, which also wins over the file's when set)",
     )
+    parser.add_argument("--serve", type=serve_address, metavar="HOST:PORT", help=SERVE_HELP)
     add_node_options(parser, rest_default=None)
     return parser
 
@@ -75,6 +78,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         raise UsageError("--name must not be empty")
     if args.robot is not None and args.role != "operator":
         raise UsageError("--robot is for --role operator only")
+    if (why := serve_requirement(args)) is not None:
+        raise UsageError(why)
     return args
 
 
@@ -89,6 +94,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, NodeOptionError) as exc:
         fail(str(exc))
         return EXIT_USAGE
+    if args.serve is not None:
+        from wm_console.serve import serve
+
+        return serve(args, sys.argv[1:] if argv is None else argv, build_parser())
     try:
         return asyncio.run(run_console(args, config))
     except KeyboardInterrupt:

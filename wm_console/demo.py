@@ -3,9 +3,13 @@
 Starts the mapping robot (exploring on its own until an operator drives it) and the
 surveillance robot as separate processes, each with its own node and data directory, then runs
 `wm-console --role commander` in this terminal. Quitting the console (or SIGTERM / SIGHUP of this
-launcher) stops the robots it started: nothing is left running. State is kept in one data
-directory (default ``.demo`` in the current directory), so the demo can be run again and goes on
-where it stopped; ``--reset`` starts from an empty world model, keeping the team.
+launcher) stops the robots it started: nothing is left running. So does a terminal that goes
+away (a dropped SSH link), with or without a SIGHUP for the launcher (under ``make demo`` only
+make gets one, and waits): the console ends itself on the hang-up, the launcher then stops the
+robots; should the console not end, the launcher, which watches the terminal too, stops it.
+State is kept in one data directory (default ``.demo`` in the current directory), so the demo
+can be run again and goes on where it stopped; ``--reset`` starts from an empty world model,
+keeping the team.
 
 The demo's team has an authority (docs/security.md, section 6), made by the launcher itself the
 first time, as `wmds team init` and `wmds team add` would make it:
@@ -34,6 +38,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import select
 import shutil
 import signal
 import sqlite3
@@ -48,6 +53,8 @@ from types import FrameType
 from wmds.node_options import add_network_options
 
 STOP_WAIT = 5.0  # s a robot is given to stop on SIGTERM before it is killed
+HANGUP_WAIT = 4.0  # s the console is given to end by itself after the terminal went away
+WATCH_S = 0.5  # s between two looks at the console and the terminal (when no pidfd)
 TEAM_DIR = "team"  # DATA/team: the demo's team directory (authority, team key, members)
 NODES_DIR = "nodes"  # DATA/nodes/NAME: the members' node data directories
 OLD_DIR = "old"  # DATA/old/...: node directories the members cannot use, moved aside
@@ -118,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def say(message: str) -> None:
-    print(f"wm-demo: {message}", file=sys.stderr, flush=True)
+    with contextlib.suppress(OSError, ValueError):  # the terminal may be gone (EIO)
+        print(f"wm-demo: {message}", file=sys.stderr, flush=True)
 
 
 # -- the team ----------------------------------------------------------------------------------
@@ -392,6 +400,67 @@ def stop_all(procs: Sequence[subprocess.Popen[bytes]]) -> None:
             proc.wait()
 
 
+class TerminalWatch:
+    """Whether this process's terminal (stdin, stderr) went away, and a wait for a child
+    process or that, whichever comes first: ``poll`` for ``POLLHUP``/``POLLERR`` on the
+    terminal (a hung-up tty reports them), and on the child's pidfd (readable once it ended;
+    without pidfds the child is looked at every `WATCH_S`)."""
+
+    def __init__(self) -> None:
+        self.gone = False
+        self._poller = select.poll()
+        self._fds: list[int] = []
+        for fd in (0, 2):
+            with contextlib.suppress(OSError, ValueError):
+                if os.isatty(fd):
+                    self._poller.register(fd, 0)  # nothing asked: only HUP / ERR come
+                    self._fds.append(fd)
+
+    def wait(self, proc: subprocess.Popen[bytes] | None, timeout: float) -> bool:
+        """Wait up to `timeout` s for `proc` to end (None: just wait) or the terminal to go
+        away; True once the terminal is gone (then it is no longer watched)."""
+        pidfd = None
+        if proc is not None and hasattr(os, "pidfd_open"):
+            with contextlib.suppress(OSError):
+                pidfd = os.pidfd_open(proc.pid)
+                self._poller.register(pidfd, select.POLLIN)
+        try:
+            step = timeout if pidfd is not None or proc is None else min(timeout, WATCH_S)
+            deadline = time.monotonic() + timeout
+            while not (proc is not None and proc.poll() is not None):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                for fd, events in self._poller.poll(min(step, left) * 1000):
+                    if fd in self._fds and events & (select.POLLHUP | select.POLLERR):
+                        self._unwatch()
+                        self.gone = True
+                        return True
+        finally:
+            if pidfd is not None:
+                self._poller.unregister(pidfd)
+                os.close(pidfd)
+        return self.gone
+
+    def _unwatch(self) -> None:
+        for fd in self._fds:  # level-triggered: polling a hung-up tty again would spin
+            self._poller.unregister(fd)
+        self._fds.clear()
+
+
+def wait_console(console: subprocess.Popen[bytes], watch: TerminalWatch) -> int:
+    """The console's exit status, once it ended; if the terminal goes away first, it is
+    given `HANGUP_WAIT` s to end by itself (it does, on the hang-up), then stopped."""
+    while console.poll() is None:
+        if watch.wait(console, 3600.0):
+            try:
+                return console.wait(HANGUP_WAIT)
+            except subprocess.TimeoutExpired:
+                say("the terminal went away and the console did not end: stopping it")
+                stop_all([console])
+    return console.returncode
+
+
 @contextlib.contextmanager
 def robots(data: Path, net: Sequence[str]) -> Iterator[list[subprocess.Popen[bytes]]]:
     """The robot processes, logging to DATA/NAME.log, stopped on leaving."""
@@ -438,11 +507,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         say(f"error: {exc}")
         return 1
 
+    stopping: list[int] = []
+
     def on_signal(signum: int, frame: FrameType | None) -> None:
+        if stopping:  # already stopping: a second signal must not cut the robots' stop short
+            return
+        stopping.append(signum)
         raise SystemExit(128 + signum)
 
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, on_signal)
+    watch = TerminalWatch()
     here = None if args.no_console else CONSOLE_MEMBER[args.role]
     say(f"state in {data}, team {team_dir(data)} (team key {team_dir(data) / 'team.key'})")
     where = "" if data.is_absolute() else " (from this directory)"
@@ -455,13 +530,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             say("robots running; Ctrl-C stops them")
             try:
                 while all(proc.poll() is None for proc in procs):
-                    time.sleep(0.5)
+                    if watch.wait(None, WATCH_S):
+                        return 128 + int(signal.SIGHUP)  # the terminal went away
             except KeyboardInterrupt:
                 return 0
             return 1 if report_failed(procs, data) else 0
         console = subprocess.Popen(console_command(args.role, data, net))
         try:
-            code = console.wait()
+            code = wait_console(console, watch)
         except KeyboardInterrupt:
             code = console.wait()
         finally:

@@ -365,10 +365,13 @@ async def test_half_open_connections_are_shed_and_timed_out(
             assert (await http.get(f"{API}/topics")).status_code == 200
             assert time.monotonic() - started < 1.0
         assert stats.connections <= 50
-        assert all(closed_by_peer(sock) for sock in sockets[:70])  # the oldest were shed
+        # The oldest were shed. A transport closes its socket on the loop's next turn after
+        # the server counts it gone, so the client sees each close a moment later.
+        oldest = sockets[:70]
+        await eventually(lambda: all(closed_by_peer(s) for s in oldest), timeout=5, what="shed")
         await eventually(lambda: stats.connections == 0, timeout=5, what="all timed out")
         assert stats.header_timeouts >= 49
-        assert all(closed_by_peer(sock) for sock in sockets)
+        await eventually(lambda: all(closed_by_peer(s) for s in sockets), timeout=5, what="closed")
         info = await _node_info(server.url)
         assert info["rest"]["connections_shed"] >= 70 and info["rest"]["header_timeouts"] >= 49
 

@@ -163,7 +163,10 @@ async def test_operator_actions_command_the_robot(make_node: MakeNode) -> None:
                 pilot, lambda: (c := robot.command(rid)) is not None and c.kind == "goto_poi"
             )
             assert robot.command(rid).poi == near.poi_id  # type: ignore[union-attr]
-            assert "going to POI 2" in status(app)
+            assert status(app) == "go to POI 2: sent, waiting for surveyor"  # not "going"
+            robot.ack(robot.command(rid).id, "accepted", reason="planned: 9 m")  # type: ignore[union-attr]
+            await until(pilot, lambda: "accepted" in status(app))
+            assert status(app) == "surveyor: go to POI 2 accepted: planned: 9 m"
 
             await pilot.press("n")
             await until(pilot, lambda: robot.command(rid).kind == "snapshot")  # type: ignore[union-attr]

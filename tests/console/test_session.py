@@ -147,6 +147,7 @@ async def test_roles_are_enforced_with_clear_messages(team: Team) -> None:
         (lambda: analyst.designate_poi(1, 2, "door"), "only the commander can designate a POI"),
         (lambda: analyst.teleop("r", 0.2, 0.0), "only an operator can teleoperate a robot"),
         (lambda: commander.goto_poi("r", "p"), "only an operator can send a robot to a POI"),
+        (lambda: analyst.explore("r"), "only an operator can send a robot exploring"),
         (lambda: commander.designate_poi(1, 2, "x"), "holding command can designate a POI"),
     ]
     for action, message in refusals:
@@ -207,6 +208,11 @@ async def test_pois_appear_numbered_and_sorted_by_distance_for_the_operator(
         operator.teleop(None, 0.3, 0.1)
         await eventually(lambda: robot.velocity(robot_node.node_id) is not None)
         assert operator.take_snapshot().kind == "snapshot"
+        assert operator.explore().kind == "explore"
+        await eventually(
+            lambda: (c := robot.command(robot_node.node_id)) is not None and c.kind == "explore",
+            what="the explore command on the robot",
+        )
         assert operator.set_initial_pose("surveyor", 1.0, 2.0, 0.5).kind == "initial_pose"
         with pytest.raises(ActionRefused, match="commands surveyor only"):
             operator.teleop(team.commander_node.node_id, 0.1, 0.0)

@@ -22,6 +22,11 @@ def app_for(role: str, *, with_object: bool = False, conflict: bool = False) -> 
     ids = team_content(store)
     robot = "surveyor" if role == "operator" else None
     session = ConsoleSession(store, None, role=role, robot=robot)  # type: ignore[arg-type]
+    if role == "operator":  # the robot panel shows the last command and the robot's refusal
+        with fixed_clock():
+            command = session.world.send_command(ids["surveyor"], "goto_poi", poi=ids["poi2"])
+            reason = "POI stairs: goal (9.5, 6.0) is in unexplored space"
+            session.world.ack(command.id, "refused", reason=reason, robot=ids["surveyor"])
     if with_object or conflict:
         commander = FakeStore("cmdr-0001", "commander", "commander")
         team_content(commander)

@@ -566,7 +566,9 @@ class Conop:
             console.call({"select_row": ["#objects-table", oid]})
             console.press("e")
         form = console.query("editor")
-        assert form is not None and form["focused"] == "notes", f"step {step}: editor {form}"
+        # the editor opens on the title, for new and existing objects alike; enter: notes
+        assert form is not None and form["focused"] == "title", f"step {step}: editor {form}"
+        console.press("enter")
         console.press("end")
         console.type(more)
         console.press("ctrl+s")

@@ -31,10 +31,10 @@ class AnalystScreen(ObjectActions, RoleScreen):
         RoleAction("tab('map')", "Map", "2", "show the map"),
     )
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("e", "edit_object", "Open"),
-        Binding("c", "resolve", "Conflict"),
-        Binding("1", "tab('objects')", "Objects", show=False),
-        Binding("2", "tab('map')", "Map", show=False),
+        Binding("e", "edit_object", "Open", priority=True),  # dialogs: see RoleScreen
+        Binding("c", "resolve", "Conflict", priority=True),
+        Binding("1", "tab('objects')", "Objects", show=False, priority=True),
+        Binding("2", "tab('map')", "Map", show=False, priority=True),
     ]
 
     def compose_body(self) -> ComposeResult:
@@ -73,9 +73,9 @@ class AnalystScreen(ObjectActions, RoleScreen):
     def action_tab(self, tab: str) -> None:
         self.query_one(TabbedContent).active = "map-tab" if tab == "map" else "objects"
         if tab == "map":
-            self.map_view.focus()
+            self.focus_now(self.map_view)
         else:
-            self.query_one(ObjectsTable).focus()
+            self.focus_now(self.query_one(ObjectsTable))
 
     def action_edit_object(self) -> None:
         object_id = self.query_one(ObjectsTable).selected
@@ -84,10 +84,9 @@ class AnalystScreen(ObjectActions, RoleScreen):
             return
         self.open_object(object_id)
 
-    def on_model_table_chosen(self, event: ModelTable.Chosen) -> None:
-        event.stop()
-        if isinstance(event.table, ObjectsTable):
-            self.open_object(event.key)
+    def row_chosen(self, table: ModelTable, key: str) -> None:
+        if isinstance(table, ObjectsTable):
+            self.open_object(key)
 
 
 __all__ = ["AnalystScreen", "MapView"]

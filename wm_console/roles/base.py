@@ -6,6 +6,16 @@ Enter; Start Alert with a reason; Clear own alert); the help screen and the comm
 (`RoleCommands`, listing every action of the role). It is the only place that calls the
 `ConsoleSession`: `act` runs an action and turns `ActionError` into a notification.
 
+Keys are handled in the order they are typed, and those typed while a dialog opens go to the
+dialog, never to this screen. Every key of a role screen and of its widgets (the map, the
+lists) is a priority binding: the app runs it when it reads the key, before it reads the next
+(a key that bubbles up from the focused widget, Textual's default, would be handled after keys
+typed later). A key that opens a dialog pushes it at once (Enter on the map or on a list too:
+`action_choose` does synchronously what the widgets' `CellSelected` / `Chosen` messages would
+do later), so the next key finds the dialog on top; the dialog takes the characters typed
+before its field had the focus (`TypeAhead`), and hands back the keys typed right after it
+closed (`KeyRelay`).
+
 Changes arrive as `WorldChanged` messages; map and positions are redrawn at most every
 `REDRAW_S` (high-rate updates are coalesced), everything else at once.
 """
@@ -20,10 +30,12 @@ from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 from rich.text import Text
+from textual.actions import SkipAction
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.command import DiscoveryHit, Hit, Hits, Provider
 from textual.containers import Horizontal
+from textual.widget import Widget
 from textual.widgets import Footer, Static
 
 from wm_console.rendering.overlay import Marker, MarkerKind
@@ -49,7 +61,7 @@ from wm_console.widgets.events import WorldChanged
 from wm_console.widgets.indicator import OperationIndicator
 from wm_console.widgets.mapview import MapView
 from wm_console.widgets.status import StatusLine
-from wm_console.widgets.tables import NodeList
+from wm_console.widgets.tables import ModelTable, NodeList
 from wmds.core.errors import WmdsError
 
 T = TypeVar("T")
@@ -112,18 +124,23 @@ class RoleScreen(ConsoleScreen[None]):
     COMMANDS: ClassVar[set[Any]] = {RoleCommands}
     ROLE_TITLE = "Console"
     ACTIONS: ClassVar[tuple[RoleAction, ...]] = ()
+    # Every key of a role screen (its widgets' too) is a priority binding: see above.
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("u", "update_position", "Position"),
-        Binding("r", "start_alert", "Alert"),
-        Binding("R", "clear_alert", "Clear alert", show=False),
-        Binding("question_mark,f1", "help", "Help"),
-        Binding("escape", "cancel", "Cancel", show=False),
+        Binding("u", "update_position", "Position", show=False, priority=True),  # see ? help
+        Binding("r", "start_alert", "Alert", priority=True),
+        Binding("R", "clear_alert", "Clear alert", show=False, priority=True),
+        Binding("question_mark,f1", "help", "Help", priority=True),
+        Binding("escape", "cancel", "Cancel", show=False, priority=True),
+        Binding("enter", "choose", "Choose", show=False, priority=True),
+        Binding("tab", "app.focus_next", "Next panel", show=False, priority=True),
+        Binding("shift+tab", "app.focus_previous", "Previous panel", show=False, priority=True),
     ]
 
     def __init__(self, session: ConsoleSession) -> None:
         super().__init__()
         self.session = session
         self.picking: str | None = None  # what the next point picked on the map is for
+        self.picks = 0  # picks started: a dialog's late answer knows whether another began
         self._dirty: set[type[Notice]] = set()
         self._redraw_pending = False
         self._trouble_at = -math.inf
@@ -145,7 +162,7 @@ class RoleScreen(ConsoleScreen[None]):
     def on_mount(self) -> None:
         try:
             self.refresh_all()
-            self.say(self.ready_text())
+            self.say(self.ready_text(), about="ready")
         except WmdsError as exc:
             self.store_trouble(exc)
 
@@ -180,12 +197,24 @@ class RoleScreen(ConsoleScreen[None]):
             self.notify(message, title="Store", severity="error", timeout=6)
             self.say(message, "error")
 
-    def say(self, message: str, kind: str = "info") -> None:
+    def say(self, message: str, kind: str = "info", about: str = "") -> None:
+        """Say `message` on the status line (`about` tags it: see `StatusLine.say`)."""
         for status in self.query(StatusLine):
-            status.say(message, kind)
+            status.say(message, kind, about)
+
+    def saying(self) -> str:
+        """What the status line's message is about ("" when untagged)."""
+        return next((s.about for s in self.query(StatusLine)), "")
 
     def role_actions(self) -> list[RoleAction]:
         return [*self.ACTIONS, *COMMON_ACTIONS]
+
+    def focus_now(self, widget: Widget) -> None:
+        """Focus `widget` before the next key is read (`Widget.focus` waits its turn in the
+        app's queue, behind keys typed already: Enter after ``p`` would go elsewhere)."""
+        self.set_focus(widget)
+        if self.focused is not widget:  # not focusable yet (a tab being shown): when it is
+            widget.focus()
 
     @property
     def map_view(self) -> MapView:
@@ -201,20 +230,36 @@ class RoleScreen(ConsoleScreen[None]):
 
     def start_pick(self, purpose: str) -> None:
         self.picking = purpose
+        self.picks += 1
         self.show_map()
-        self.map_view.focus()
-        self.say(self.PICK_PROMPTS[purpose] + " (Esc cancels)", "prompt")
+        self.focus_now(self.map_view)
+        self.say(self.PICK_PROMPTS[purpose] + " (Esc cancels)", "prompt", about="pick")
 
     def show_map(self) -> None:
         """Make the map visible (roles whose map is in a tab switch to it)."""
 
+    def action_choose(self) -> None:
+        """Enter: on the map, the point under the cursor (a pick, or what is there); on a
+        list, its row. Done now, when the key arrives, so a dialog it opens is on top before
+        the next key is read; elsewhere Enter does what the focused widget does with it."""
+        focused = self.focused
+        if isinstance(focused, MapView):
+            self.map_point_chosen(focused, *focused.select_point())
+        elif isinstance(focused, ModelTable) and focused.selected is not None:
+            self.row_chosen(focused, focused.selected)
+        else:
+            raise SkipAction()
+
     def on_map_view_cell_selected(self, event: MapView.CellSelected) -> None:
         event.stop()
+        self.map_point_chosen(event.map_view, event.x, event.y, event.gx, event.gy)
+
+    def map_point_chosen(self, view: MapView, x: float, y: float, gx: int, gy: int) -> None:
         purpose, self.picking = self.picking, None
         if purpose is None:
-            self.opened_on_map(event)
+            self.opened_on_map(view, gx, gy)
             return
-        self.picked(purpose, event.x, event.y)
+        self.picked(purpose, x, y)
 
     def picked(self, purpose: str, x: float, y: float) -> None:
         if purpose == "position":
@@ -224,13 +269,24 @@ class RoleScreen(ConsoleScreen[None]):
             )
             self.redraw_now()
 
-    def opened_on_map(self, event: MapView.CellSelected) -> None:
+    def opened_on_map(self, view: MapView, gx: int, gy: int) -> None:
         """Enter / click on the map outside of a pick: roles open what is there."""
+
+    def on_model_table_chosen(self, event: ModelTable.Chosen) -> None:
+        event.stop()
+        self.row_chosen(event.table, event.key)
+
+    def row_chosen(self, table: ModelTable, key: str) -> None:
+        """Enter / click on a list's row: roles open (or go to) what it names."""
+
+    def answered_late(self, pick: int) -> bool:
+        """A dialog of pick number `pick` answers after another pick began: say nothing."""
+        return pick != self.picks or self.picking is not None
 
     def action_cancel(self) -> None:
         if self.picking is not None:
             self.picking = None
-            self.say("cancelled")
+            self.say("cancelled: nothing picked")
 
     # -- actions for everyone ----------------------------------------------------------------
 
@@ -239,8 +295,10 @@ class RoleScreen(ConsoleScreen[None]):
 
     def action_start_alert(self) -> None:
         def reason_given(reason: str | None) -> None:
-            if reason:
-                self.act(lambda: self.session.start_alert(reason), f"alert started: {reason}")
+            if reason and self.act(lambda: self.session.start_alert(reason)) is not None:
+                message = f"alert started: {reason}"
+                self.notify(message, timeout=3)
+                self.say(message, "ok", about="alert")
                 self.refresh_nodes()
 
         self.app.push_screen(AlertReasonDialog(), reason_given)
@@ -268,6 +326,8 @@ class RoleScreen(ConsoleScreen[None]):
         elif isinstance(notice, NodesChanged | AlertsChanged):
             self.refresh_nodes()
             self.schedule_redraw(PositionsChanged)
+            if isinstance(notice, AlertsChanged) and self.session.node_id in notice.nodes:
+                self.own_alert_changed()
         elif isinstance(notice, MapChanged | PositionsChanged | RobotsChanged):
             self.schedule_redraw(type(notice))
         else:
@@ -302,6 +362,19 @@ class RoleScreen(ConsoleScreen[None]):
     def redraw_now(self) -> None:
         self.refresh_markers()
         self.refresh_nodes()
+
+    def own_alert_changed(self) -> None:
+        """This node's alert changed: a status line still saying it started is replaced
+        when it is no longer raised (cleared here, or by the commander)."""
+        if self.saying() != "alert":
+            return
+        me = self.session.node_id
+        mine = next((a for a in self.session.alerts(active_only=False) if a.node_id == me), None)
+        if mine is not None and mine.active:
+            return
+        writer = mine.set_by_writer if mine is not None else None
+        by = writer.text if writer is not None and writer.node_id != me else ""
+        self.say(f"your alert was cleared by {by}" if by else "your alert is cleared")
 
     # -- refreshing --------------------------------------------------------------------------
 

@@ -6,11 +6,14 @@ designate a POI (pick on the map, then a label), Delete removes the POI selected
 ``v`` (or Enter on a snapshot, or on its thumbnail on the map) opens a snapshot, ``m`` marks the
 selected snapshot as an object of interest (notes, hazard, Store), ``C`` clears all alerts,
 ``1``/``2``/``3`` show the POIs, snapshots, stored objects (Enter opens one).
+
+Every screen opened here opens at once: what it needs to read first is a lookup in what this
+screen shows (the lists), the image is read and decoded once the viewer or editor is shown.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 from textual.app import ComposeResult
@@ -33,7 +36,6 @@ from wm_console.services import (
     SnapshotsChanged,
     StoredObject,
 )
-from wm_console.widgets.image import decode_jpeg
 from wm_console.widgets.mapview import MapView
 from wm_console.widgets.tables import ModelTable, NodeList, ObjectsTable, PoiList, SnapshotList
 from wmds.core.errors import WmdsError
@@ -67,9 +69,6 @@ class ObjectActions:
         if obj.conflict:
             self.open_conflict(obj)
             return
-        picture = decode_jpeg(
-            self.session.snapshot_jpeg(obj.snapshot_id) if obj.snapshot_id else None
-        )
         shot = self.session.snapshot(obj.snapshot_id) if obj.snapshot_id else None
 
         def save(edit: ObjectEdit) -> bool:
@@ -90,8 +89,14 @@ class ObjectActions:
             return True
 
         self.app.push_screen(
-            ObjectEditor(obj, shot, picture.image, save, image_problem=picture.problem)
+            ObjectEditor(obj, shot, None, save, load_image=self.jpeg_loader(obj.snapshot_id))
         )
+
+    def jpeg_loader(self, snapshot_id: str) -> Callable[[], bytes | None] | None:
+        """Reads a snapshot's JPEG when called (by the screen showing it, once shown)."""
+        if not snapshot_id:
+            return None
+        return lambda: self.session.snapshot_jpeg(snapshot_id)
 
     def open_conflict(self, obj: StoredObject) -> None:
         def resolve(choose: str | None, merge: Mapping[str, Any] | None) -> bool:
@@ -151,19 +156,19 @@ class CommanderScreen(ObjectActions, RoleScreen):
         RoleAction("resolve", "Resolve conflict", "c", "the selected object's versions"),
     )
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("a", "assume_command", "Assume cmd"),
-        Binding("A", "release_command", "Release cmd", show=False),
-        Binding("o", "start_operation", "Start op"),
-        Binding("x", "stop_operation", "Stop op"),
-        Binding("p", "designate_poi", "POI"),
-        Binding("delete", "remove_poi", "Remove POI", show=False),
-        Binding("v", "open_snapshot", "View snap", show=False),
-        Binding("m", "mark_object", "Mark OOI", show=False),
-        Binding("C", "clear_all_alerts", "Clear alerts", show=False),
-        Binding("c", "resolve", "Conflict", show=False),
-        Binding("1", "tab('pois')", "POIs", show=False),
-        Binding("2", "tab('snapshots')", "Snaps", show=False),
-        Binding("3", "tab('objects')", "Objects", show=False),
+        Binding("a", "assume_command", "Assume", priority=True),
+        Binding("A", "release_command", "Release cmd", show=False, priority=True),
+        Binding("o", "start_operation", "Start op", priority=True),
+        Binding("x", "stop_operation", "Stop op", priority=True),
+        Binding("p", "designate_poi", "POI", priority=True),
+        Binding("delete", "remove_poi", "Remove POI", show=False, priority=True),
+        Binding("v", "open_snapshot", "View snap", show=False, priority=True),  # dialogs:
+        Binding("m", "mark_object", "Mark OOI", show=False, priority=True),  # see RoleScreen
+        Binding("C", "clear_all_alerts", "Clear alerts", show=False, priority=True),
+        Binding("c", "resolve", "Conflict", show=False, priority=True),
+        Binding("1", "tab('pois')", "POIs", show=False, priority=True),
+        Binding("2", "tab('snapshots')", "Snaps", show=False, priority=True),
+        Binding("3", "tab('objects')", "Objects", show=False, priority=True),
     ]
 
     def compose_body(self) -> ComposeResult:
@@ -225,7 +230,7 @@ class CommanderScreen(ObjectActions, RoleScreen):
     def action_tab(self, tab: str) -> None:
         self.query_one(TabbedContent).active = tab
         table = {"pois": PoiList, "snapshots": SnapshotList, "objects": ObjectsTable}[tab]
-        self.query_one(table).focus()
+        self.focus_now(self.query_one(table))
 
     def action_assume_command(self) -> None:
         self.act(self.session.assume_command, "you hold command")
@@ -262,10 +267,13 @@ class CommanderScreen(ObjectActions, RoleScreen):
         if purpose != "poi":
             super().picked(purpose, x, y)
             return
+        pick = self.picks
+        self.say(f"Designate POI at ({x:.1f}, {y:.1f}): type its label, Enter", about="dialog")
 
         def label_given(label: str | None) -> None:
             if label is None:
-                self.say("cancelled")
+                if not self.answered_late(pick):
+                    self.say("no POI designated (Esc)")
                 return
             poi = self.act(
                 lambda: self.session.designate_poi(x, y, label),
@@ -305,21 +313,19 @@ class CommanderScreen(ObjectActions, RoleScreen):
         if shot is not None:
             self.mark_object(shot)
 
-    def on_model_table_chosen(self, event: ModelTable.Chosen) -> None:
-        event.stop()
-        if isinstance(event.table, SnapshotList):
-            self.open_snapshot(event.key)
-        elif isinstance(event.table, ObjectsTable):
-            self.open_object(event.key)
-        elif isinstance(event.table, PoiList):
-            poi = self.session.poi(event.key)
+    def row_chosen(self, table: ModelTable, key: str) -> None:
+        if isinstance(table, SnapshotList):
+            self.open_snapshot(key)
+        elif isinstance(table, ObjectsTable):
+            self.open_object(key)
+        elif isinstance(table, PoiList):
+            poi = table.shown.get(key)
             if poi is not None:
                 self.map_view.move_cursor_to(poi.x, poi.y)
 
-    def opened_on_map(self, event: MapView.CellSelected) -> None:
-        view = event.map_view
+    def opened_on_map(self, view: MapView, gx: int, gy: int) -> None:
         vp = view.viewport()
-        at = cell_to_char(vp, event.gx, event.gy)
+        at = cell_to_char(vp, gx, gy)
         if at is None:
             return
         for marker in markers_at(vp, view.grid, view.markers, *at):
@@ -335,29 +341,24 @@ class CommanderScreen(ObjectActions, RoleScreen):
         if shot is None:
             self.notify(f"snapshot {snapshot_id} is not held here", severity="warning")
             return
-        picture = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
-        poi = self.session.poi(shot.poi) if shot.poi else None
+        poi = self.query_one(PoiList).shown.get(shot.poi) if shot.poi else None
         label = f"POI {poi.number} {poi.label}".strip() if poi is not None else ""
 
-        def closed(result: str | None) -> None:
-            if result == "mark":
-                self.mark_object(snapshot_id)
-
-        self.app.push_screen(
-            SnapshotViewer(shot, picture.image, poi_label=label, image_problem=picture.problem),
-            closed,
-        )
+        viewer = SnapshotViewer(
+            shot, None, poi_label=label, load_image=self.jpeg_loader(snapshot_id),
+            on_mark=lambda: self.mark_object(snapshot_id),
+        )  # fmt: skip
+        self.app.push_screen(viewer)
 
     def mark_object(self, snapshot_id: str) -> None:
         shot = self.session.snapshot(snapshot_id)
         if shot is None:
             self.notify(f"snapshot {snapshot_id} is not held here", severity="warning")
             return
-        existing = next((o for o in self.session.objects() if o.snapshot_id == snapshot_id), None)
+        existing = self.query_one(ObjectsTable).of_snapshot(snapshot_id)
         if existing is not None:
             self.open_object(existing.object_id)
             return
-        picture = decode_jpeg(self.session.snapshot_jpeg(snapshot_id))
 
         def store(edit: ObjectEdit) -> bool:
             stored = self.act(
@@ -372,5 +373,5 @@ class CommanderScreen(ObjectActions, RoleScreen):
             return stored is not None
 
         self.app.push_screen(
-            ObjectEditor(None, shot, picture.image, store, image_problem=picture.problem)
+            ObjectEditor(None, shot, None, store, load_image=self.jpeg_loader(snapshot_id))
         )

@@ -5,7 +5,13 @@ Teleoperation: ``w``/``s`` (or ctrl+up/down) change the forward speed, ``a``/``d
 ctrl+left/right) the turn rate; the velocity is sent every `TELEOP_PERIOD_S` while it is not
 zero (the robot stops by itself when commands stop coming); space stops the robot at once.
 ``g`` (or Enter on the POI list) sends the robot to the POI under the list cursor, ``n``
-commands a snapshot, ``i`` enters the robot's initial pose on the map.
+commands a snapshot, ``e`` sends it exploring (the mapper explores on its own until driven or
+stopped; once stopped it stays stopped until ``e`` again), ``i`` enters the robot's initial
+pose on the map.
+
+What a command did is what the robot's ack says: the status line and the robot panel say
+"sent, waiting for the robot" until the ack for that command arrives, then accepted, in
+progress, done, failed or refused (with the robot's reason, in red); never "going" before.
 """
 
 from __future__ import annotations
@@ -20,10 +26,17 @@ from textual.timer import Timer
 
 from wm_console.roles.base import RoleAction, RoleScreen
 from wm_console.screens.prompts import HeadingDialog
-from wm_console.services import ConsoleSession, Notice, PoisChanged, PositionsChanged
+from wm_console.services import (
+    CommandView,
+    ConsoleSession,
+    Notice,
+    PoisChanged,
+    PositionsChanged,
+    RobotView,
+)
 from wm_console.widgets.mapview import MapView
-from wm_console.widgets.robot import RobotPanel
-from wm_console.widgets.tables import NodeList, PoiList
+from wm_console.widgets.robot import RobotPanel, ack_sentence, command_title
+from wm_console.widgets.tables import ModelTable, NodeList, PoiList
 
 TELEOP_PERIOD_S = 0.2
 LINEAR_STEP = 0.1  # m/s per key press
@@ -37,6 +50,7 @@ class OperatorScreen(RoleScreen):
     ACTIONS: ClassVar[tuple[RoleAction, ...]] = (
         RoleAction("goto_poi", "Go to POI", "g", "send the robot to the POI selected in the list"),
         RoleAction("snapshot", "Take snapshot", "n", "command the robot to take a snapshot"),
+        RoleAction("explore", "Explore", "e", "the mapper explores until driven or stopped"),
         RoleAction("initial_pose", "Initial pose", "i", "enter the robot's pose on the map"),
         RoleAction("drive('forward')", "Teleop: faster", "w / ctrl+up", "more forward speed"),
         RoleAction("drive('back')", "Teleop: slower", "s / ctrl+down", "less speed, then back"),
@@ -45,14 +59,15 @@ class OperatorScreen(RoleScreen):
         RoleAction("stop_robot", "Stop robot", "space", "zero velocity and a stop command"),
     )
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("w,ctrl+up", "drive('forward')", "Fwd", show=False),
-        Binding("s,ctrl+down", "drive('back')", "Back", show=False),
-        Binding("a,ctrl+left", "drive('left')", "Left", show=False),
-        Binding("d,ctrl+right", "drive('right')", "Right", show=False),
+        Binding("w,ctrl+up", "drive('forward')", "Fwd", show=False, priority=True),
+        Binding("s,ctrl+down", "drive('back')", "Back", show=False, priority=True),
+        Binding("a,ctrl+left", "drive('left')", "Left", show=False, priority=True),
+        Binding("d,ctrl+right", "drive('right')", "Right", show=False, priority=True),
         Binding("space", "stop_robot", "Stop", priority=True),
-        Binding("g", "goto_poi", "Go POI"),
-        Binding("n", "snapshot", "Snapshot"),
-        Binding("i", "initial_pose", "Init pose"),
+        Binding("g", "goto_poi", "Go POI", priority=True),
+        Binding("e", "explore", "Explore", priority=True),
+        Binding("n", "snapshot", "Snap", priority=True),
+        Binding("i", "initial_pose", "Init pose", show=False, priority=True),
     ]
 
     def __init__(self, session: ConsoleSession) -> None:
@@ -60,6 +75,8 @@ class OperatorScreen(RoleScreen):
         self.linear = 0.0
         self.angular = 0.0
         self._teleop: Timer | None = None
+        self.awaiting: str | None = None  # the id of the command sent, until its final ack
+        self.awaited_state = ""  # the state of its ack said last
 
     def compose_body(self) -> ComposeResult:
         with Horizontal(id="body"):
@@ -76,7 +93,7 @@ class OperatorScreen(RoleScreen):
 
     def ready_text(self) -> str:
         robot = self.session.robot_label or "no robot (start with --robot NAME)"
-        return f"Operating {robot}. w/a/s/d drive, space stop, g go to POI, n snapshot, ? help"
+        return f"Operating {robot}. w/a/s/d drive, space stop, g go to POI, e explore, ? help"
 
     # -- refreshing --------------------------------------------------------------------------
 
@@ -88,9 +105,47 @@ class OperatorScreen(RoleScreen):
     def refresh_panels(self) -> None:
         self.query_one(PoiList).show(self.session.pois())
 
+    def poi_numbers(self) -> dict[str, int]:
+        return {p.poi_id: p.number for p in self.query_one(PoiList).shown.values()}
+
     def refresh_robots(self) -> None:
-        self.query_one(RobotPanel).show(self.session.robot_view())
-        self.query_one(RobotPanel).show_velocity(self.linear, self.angular, self.driving)
+        view = self.session.robot_view()
+        panel = self.query_one(RobotPanel)
+        panel.show(view, self.poi_numbers())
+        panel.show_velocity(self.linear, self.angular, self.driving)
+        self.acked(view)
+        if self.saying() == "ready" and view is not None:  # the robot's name has arrived
+            self.say(self.ready_text(), about="ready")
+
+    def sent(self, command: CommandView | None) -> None:
+        """A command just written: say it waits for the robot (never that it is done)."""
+        if command is None:
+            return
+        self.awaiting, self.awaited_state = command.command_id, ""
+        robot = self.session.robot_label or "the robot"
+        title = command_title(command, self.poi_numbers())
+        self.say(f"{title}: sent, waiting for {robot}", about="command")
+        self.refresh_robots()
+
+    def acked(self, view: RobotView | None) -> None:
+        """Say the robot's answer to the command this console sent, once per new state."""
+        if self.awaiting is None or view is None:
+            return
+        if view.command is None or view.command.command_id != self.awaiting:
+            self.awaiting = None  # replaced by a newer command (from another console)
+            return
+        ack = view.ack
+        if not view.acked or ack is None or ack.state == self.awaited_state:
+            return
+        self.awaited_state = ack.state
+        sentence = ack_sentence(view, self.poi_numbers()) or ""
+        if ack.state in ("refused", "failed"):
+            self.notify(sentence, title=f"Robot {ack.state}", severity="error", timeout=6)
+            self.say(sentence, "error", about="command")
+        else:
+            self.say(sentence, "ok", about="command")
+        if ack.state in ("refused", "failed", "done"):
+            self.awaiting = None
 
     def redraw(self) -> None:
         dirty = set(self._dirty)
@@ -140,7 +195,7 @@ class OperatorScreen(RoleScreen):
         if self._teleop is not None:
             self._teleop.pause()
         self.query_one(RobotPanel).show_velocity(0.0, 0.0, False)
-        self.act(lambda: self.session.stop_robot(), "robot stopped")
+        self.sent(self.act(lambda: self.session.stop_robot()))
 
     # -- commands ----------------------------------------------------------------------------
 
@@ -151,10 +206,9 @@ class OperatorScreen(RoleScreen):
             return
         self._goto(poi_id)
 
-    def on_model_table_chosen(self, event: PoiList.Chosen) -> None:
-        if isinstance(event.table, PoiList):
-            event.stop()
-            self._goto(event.key)
+    def row_chosen(self, table: ModelTable, key: str) -> None:
+        if isinstance(table, PoiList):
+            self._goto(key)
 
     def on_model_table_highlighted(self, event: PoiList.Highlighted) -> None:
         if isinstance(event.table, PoiList):
@@ -163,14 +217,13 @@ class OperatorScreen(RoleScreen):
                 self.map_view.move_cursor_to(poi.x, poi.y)
 
     def _goto(self, poi_id: str) -> None:
-        poi = self.session.poi(poi_id)
-        label = f"POI {poi.number}" if poi is not None else poi_id
-        self.act(lambda: self.session.goto_poi(None, poi_id), f"going to {label}")
-        self.refresh_robots()
+        self.sent(self.act(lambda: self.session.goto_poi(None, poi_id)))
 
     def action_snapshot(self) -> None:
-        self.act(lambda: self.session.take_snapshot(), "snapshot commanded")
-        self.refresh_robots()
+        self.sent(self.act(lambda: self.session.take_snapshot()))
+
+    def action_explore(self) -> None:
+        self.sent(self.act(lambda: self.session.explore()))
 
     def action_initial_pose(self) -> None:
         self.start_pick("initial_pose")
@@ -179,13 +232,16 @@ class OperatorScreen(RoleScreen):
         if purpose != "initial_pose":
             super().picked(purpose, x, y)
             return
-        robot = self.session.robot_view()
+        robot = self.query_one(RobotPanel).robot  # as shown: no store read before the dialog
         heading = robot.pose.heading if robot is not None and robot.pose is not None else 0.0
         default = str(round(math.degrees(heading)) % 360)
+        pick = self.picks
+        self.say(f"Initial pose at ({x:.1f}, {y:.1f}): type the heading, Enter", about="dialog")
 
         def heading_given(text: str | None) -> None:
             if text is None:
-                self.say("cancelled")
+                if not self.answered_late(pick):
+                    self.say("no initial pose sent (Esc)")
                 return
             try:
                 degrees = float(text or "0")
@@ -193,10 +249,6 @@ class OperatorScreen(RoleScreen):
                 self.notify(f"{text!r} is not a number of degrees", severity="error")
                 return
             rad = math.radians(degrees)
-            self.act(
-                lambda: self.session.set_initial_pose(None, x, y, rad),
-                f"initial pose sent: ({x:.1f}, {y:.1f}) {degrees:.0f}°",
-            )
-            self.refresh_robots()
+            self.sent(self.act(lambda: self.session.set_initial_pose(None, x, y, rad)))
 
         self.app.push_screen(HeadingDialog(f"at ({x:.1f}, {y:.1f})", default), heading_given)

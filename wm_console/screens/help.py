@@ -11,6 +11,8 @@ from textual.containers import Vertical
 from textual.screen import ModalScreen
 from textual.widgets import DataTable, Static
 
+from wm_console.screens.common import KeyRelay
+
 MAP_KEYS: tuple[tuple[str, str], ...] = (
     ("arrows / h j k l", "move the map cursor"),
     ("Enter / click", "pick the point under the cursor"),
@@ -25,9 +27,9 @@ MAP_KEYS: tuple[tuple[str, str], ...] = (
 )
 
 
-class HelpScreen(ModalScreen[None]):
+class HelpScreen(KeyRelay, ModalScreen[None]):
     BINDINGS: list[BindingType] = [
-        Binding("escape,q,question_mark,f1", "dismiss", "Close"),
+        Binding("escape,q,question_mark,f1", "dismiss", "Close", priority=True),
     ]
 
     def __init__(self, title: str, keys: Sequence[tuple[str, str]]) -> None:

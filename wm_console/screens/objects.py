@@ -21,7 +21,13 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.widgets import Button, Checkbox, Footer, Input, Label, Static, TextArea
 
-from wm_console.screens.common import ConsoleScreen, app_session
+from wm_console.screens.common import (
+    ConsoleScreen,
+    ImageLoader,
+    KeyRelay,
+    TypeAhead,
+    app_session,
+)
 from wm_console.services import ObjectsChanged, SnapshotView, StoredObject
 from wm_console.widgets.events import WorldChanged
 from wm_console.widgets.image import ImageView
@@ -38,25 +44,30 @@ class ObjectEdit:
     hazard: bool
 
 
-class ObjectEditor(ConsoleScreen[None]):
+class ObjectEditor(KeyRelay, TypeAhead, ImageLoader, ConsoleScreen[None]):
     """Create (``obj`` None: from ``shot``) or edit an object of interest.
 
-    ``on_save(edit)`` returns True when done (the editor closes)."""
+    ``on_save(edit)`` returns True when done (the editor closes). It opens with the focus on
+    the title, for a new object as for an existing one (Enter there goes on to the notes);
+    the image is `image`, or read with `load_image` once the editor is shown."""
 
     BINDINGS: list[BindingType] = [
-        Binding("escape", "close", "Back"),
+        Binding("escape", "close", "Back", priority=True),  # closes before the next key
         Binding("ctrl+s", "save", "Store/Save"),
     ]
+    TYPE_AHEAD = "#title"
 
     def __init__(
         self, obj: StoredObject | None, shot: SnapshotView | None, image: Image.Image | None,
         on_save: Callable[[ObjectEdit], bool], *, title: str = "", image_problem: str = "",
+        load_image: Callable[[], bytes | None] | None = None,
     ) -> None:  # fmt: skip
         super().__init__()
         self.obj = obj
         self.shot = shot
         self.image = image
         self.image_problem = image_problem  # why `image` is None, if it is held
+        self.load_image = load_image
         self.on_save = on_save
         self.default_title = title
 
@@ -97,7 +108,8 @@ class ObjectEditor(ConsoleScreen[None]):
 
     def on_mount(self) -> None:
         super().on_mount()
-        self.query_one("#title" if self.creating else "#notes").focus()
+        self.focus_type_ahead()
+        self.start_image_load()
 
     def edit(self) -> ObjectEdit:
         return ObjectEdit(
@@ -114,7 +126,7 @@ class ObjectEditor(ConsoleScreen[None]):
     @on(Input.Submitted, "#title")
     def title_submitted(self, event: Input.Submitted) -> None:
         event.stop()
-        self.query_one("#notes", TextArea).focus()
+        self.set_focus(self.query_one("#notes", TextArea))  # now, not after keys typed since
 
     def action_save(self) -> None:
         if self.on_save(self.edit()):
@@ -139,14 +151,14 @@ def merged_fields(obj: StoredObject) -> dict[str, Any]:
     }
 
 
-class ConflictView(ConsoleScreen[None]):
+class ConflictView(KeyRelay, ConsoleScreen[None]):
     """Both (all) versions of an object with their authors; keep one or save a merge.
 
     ``on_resolve(choose_dot, merge_fields)`` (exactly one is not None) returns True when done.
     """
 
     BINDINGS: list[BindingType] = [
-        Binding("escape", "close", "Back"),
+        Binding("escape", "close", "Back", priority=True),  # closes before the next key
         Binding("1", "keep(0)", "Keep 1"),
         Binding("2", "keep(1)", "Keep 2"),
         Binding("ctrl+s", "merge", "Save merge"),

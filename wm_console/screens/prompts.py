@@ -1,20 +1,43 @@
-"""One-line prompts: the alert reason, a POI's label, a robot's initial heading."""
+"""One-line prompts: the alert reason, a POI's label, a robot's initial heading.
+
+What is typed while one opens lands in its field (`TypeAhead`). Enter answers in the order of
+the keys (the field handles it itself, after the characters typed before it: none typed after
+it joins the answer), Esc (a priority key) at once; the keys typed after either go to the
+screen beneath (`KeyRelay`)."""
 
 from __future__ import annotations
 
 from rich.text import Text
-from textual import on
+from textual import events
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Vertical
 from textual.screen import ModalScreen
 from textual.widgets import Input, Static
 
+from wm_console.screens.common import KeyRelay, TypeAhead, relay_if_closed
 
-class TextPrompt(ModalScreen[str | None]):
+
+class PromptInput(Input):
+    """The prompt's field: Enter answers the prompt from the field's own key queue (in order
+    with the characters before it); keys reaching it once the prompt closed are relayed."""
+
+    async def _on_key(self, event: events.Key) -> None:
+        if relay_if_closed(self, event):
+            return
+        if event.key == "enter":
+            event.stop()
+            event.prevent_default()  # not Input's binding, run later by the app
+            screen = self.screen
+            if isinstance(screen, TextPrompt):
+                screen.answer(self.value)
+
+
+class TextPrompt(KeyRelay, TypeAhead, ModalScreen[str | None]):
     """Ask for one line; Enter gives it, Esc gives None."""
 
-    BINDINGS: list[BindingType] = [Binding("escape", "cancel", "Cancel")]
+    BINDINGS: list[BindingType] = [Binding("escape", "cancel", "Cancel", priority=True)]
+    TYPE_AHEAD = "#prompt-input"
     TITLE_TEXT = "Enter a value"
     PLACEHOLDER = ""
     ALLOW_EMPTY = False
@@ -29,16 +52,19 @@ class TextPrompt(ModalScreen[str | None]):
             yield Static(Text(self.TITLE_TEXT, style="bold"), classes="dialog-title")
             if self.detail:
                 yield Static(self.detail, classes="dialog-detail")
-            yield Input(value=self.value, placeholder=self.PLACEHOLDER, id="prompt-input")
+            yield PromptInput(value=self.value, placeholder=self.PLACEHOLDER, id="prompt-input")
             yield Static("Enter: OK   Esc: cancel", classes="dialog-hint")
 
     def on_mount(self) -> None:
-        self.query_one(Input).focus()
+        self.focus_type_ahead()
 
-    @on(Input.Submitted)
-    def submitted(self, event: Input.Submitted) -> None:
-        event.stop()
-        value = event.value.strip()
+    def type_ahead_enter(self, field: Input) -> None:
+        self.answer(field.value)
+
+    def answer(self, text: str) -> None:
+        if self.app.screen is not self:
+            return  # answered already
+        value = text.strip()
         if not value and not self.ALLOW_EMPTY:
             self.notify("please type something (Esc cancels)", severity="warning")
             return

@@ -12,8 +12,8 @@ Who may do what (`PERMISSIONS`):
 - commander: assume_command; holding command: release_command, clear_all_alerts,
   start_operation, stop_operation, designate_poi, remove_poi, store_object_from_snapshot
   (the seed's "Assume Command enables the commander functionality");
-- operator: goto_poi, take_snapshot, teleop, stop_robot, set_initial_pose (only its own robot
-  when the session was given one);
+- operator: goto_poi, take_snapshot, explore, teleop, stop_robot, set_initial_pose (only its
+  own robot when the session was given one);
 - analyst and commander: update_object, resolve_object.
 
 Who wrote what is never a field the writer typed (``changed_by``, ``holder_name``, ``set_by``,
@@ -117,6 +117,7 @@ PERMISSIONS: dict[str, tuple[frozenset[ConsoleRole], bool, str]] = {
     "store_object_from_snapshot": (COMMANDER, True, "store an object of interest"),
     "goto_poi": (OPERATOR, False, "send a robot to a POI"),
     "take_snapshot": (OPERATOR, False, "command a snapshot"),
+    "explore": (OPERATOR, False, "send a robot exploring"),
     "teleop": (OPERATOR, False, "teleoperate a robot"),
     "stop_robot": (OPERATOR, False, "stop a robot"),
     "set_initial_pose": (OPERATOR, False, "set a robot's initial pose"),
@@ -740,6 +741,14 @@ class ConsoleSession:
             status = self.world.status_of(target)
             poi = status.goal.poi if status is not None and status.goal is not None else ""
         command = self._do(lambda: self.world.send_command(target, "snapshot", poi=poi or None))
+        return self._sent(target, command)
+
+    def explore(self, robot: str | None = None) -> CommandView:
+        """Command `robot` to explore on its own (the mapper does, until it is driven or
+        stopped; the surveyor refuses: its ack says so)."""
+        self._require("explore")
+        target = self._commanded_robot(robot)
+        command = self._do(lambda: self.world.send_command(target, "explore"))
         return self._sent(target, command)
 
     def teleop(self, robot: str | None, linear: float, angular: float) -> None:

@@ -44,8 +44,10 @@ class ImageView(Widget):
         self.placeholder = placeholder
         self._cache: tuple[tuple[int, int], Text] | None = None
 
-    def set_image(self, image: Image.Image | None) -> None:
+    def set_image(self, image: Image.Image | None, *, placeholder: str | None = None) -> None:
         self.image = image
+        if placeholder is not None:
+            self.placeholder = placeholder
         self._cache = None
         self.refresh()
 

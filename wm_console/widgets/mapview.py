@@ -46,20 +46,20 @@ class MapView(Widget, can_focus=True):
     """The map with its markers; posts `CellSelected` and `CursorMoved`."""
 
     BINDINGS: list[BindingType] = [
-        Binding("left,h", "cursor(-1, 0)", "Cursor", show=False),
-        Binding("right,l", "cursor(1, 0)", "Cursor", show=False),
-        Binding("up,k", "cursor(0, -1)", "Cursor", show=False),
-        Binding("down,j", "cursor(0, 1)", "Cursor", show=False),
-        Binding("shift+left,H", "pan(-4, 0)", "Pan", show=False),
-        Binding("shift+right,L", "pan(4, 0)", "Pan", show=False),
-        Binding("shift+up,K", "pan(0, -2)", "Pan", show=False),
-        Binding("shift+down,J", "pan(0, 2)", "Pan", show=False),
-        Binding("plus,equals_sign", "zoom(1)", "Zoom in", show=False),
-        Binding("minus", "zoom(-1)", "Zoom out", show=False),
-        Binding("b", "toggle_mode", "Braille/ASCII", show=False),
-        Binding("f", "follow", "Follow robot", show=False),
-        Binding("0", "fit", "Fit map", show=False),
-        Binding("enter", "select", "Select point", show=False),
+        Binding("left,h", "cursor(-1, 0)", "Cursor", show=False, priority=True),
+        Binding("right,l", "cursor(1, 0)", "Cursor", show=False, priority=True),
+        Binding("up,k", "cursor(0, -1)", "Cursor", show=False, priority=True),
+        Binding("down,j", "cursor(0, 1)", "Cursor", show=False, priority=True),
+        Binding("shift+left,H", "pan(-4, 0)", "Pan", show=False, priority=True),
+        Binding("shift+right,L", "pan(4, 0)", "Pan", show=False, priority=True),
+        Binding("shift+up,K", "pan(0, -2)", "Pan", show=False, priority=True),
+        Binding("shift+down,J", "pan(0, 2)", "Pan", show=False, priority=True),
+        Binding("plus,equals_sign", "zoom(1)", "Zoom in", show=False, priority=True),
+        Binding("minus", "zoom(-1)", "Zoom out", show=False, priority=True),
+        Binding("b", "toggle_mode", "Braille/ASCII", show=False, priority=True),
+        Binding("f", "follow", "Follow robot", show=False, priority=True),
+        Binding("0", "fit", "Fit map", show=False, priority=True),
+        Binding("enter", "select", "Select point", show=False, priority=True),
     ]
 
     class CellSelected(Message):
@@ -247,12 +247,18 @@ class MapView(Widget, can_focus=True):
             self.notify("not following a robot", timeout=2)
         self.refresh()
 
-    def action_select(self) -> None:
+    def select_point(self) -> tuple[float, float, int, int]:
+        """The point under the cursor, ``(x, y, gx, gy)`` (the view's centre puts the cursor
+        there when it has none): what Enter selects. Screens that must act on Enter before
+        the next key is read call this instead of waiting for `CellSelected`."""
         if self.cursor is None:
             self.cursor = self._center_cell()
         x, y = self.cursor_world
         self.refresh()
-        self.post_message(self.CellSelected(self, x, y, *self.cursor))
+        return x, y, *self.cursor
+
+    def action_select(self) -> None:
+        self.post_message(self.CellSelected(self, *self.select_point()))
 
     # -- mouse -------------------------------------------------------------------------------
 

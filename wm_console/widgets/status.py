@@ -1,5 +1,7 @@
 """`StatusLine`: one line at the bottom of a role screen: what the console waits for (a point
-to pick on the map), the robot's acks, the result of the last action."""
+to pick on the map), the robot's acks, the result of the last action. Each message may be
+tagged with what it is about, so the screen can replace it when it stops being true (an alert
+"started" that was cleared since)."""
 
 from __future__ import annotations
 
@@ -13,9 +15,16 @@ class StatusLine(Static):
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self.message = ""
+        self.kind = "info"
+        self.about = ""  # what the message is about ("alert", "pick", "command"...), or ""
 
-    def say(self, message: str, kind: str = "info") -> None:
+    def say(self, message: str, kind: str = "info", about: str = "") -> None:
+        """Show `message`; `about` tags it, so the screen can replace it once it is stale."""
+        self.about = about
+        if (message, kind) == (self.message, self.kind):
+            return
         self.message = message
+        self.kind = kind
         for name in ("-prompt", "-ok", "-warning", "-error"):
             self.remove_class(name)
         if kind != "info":

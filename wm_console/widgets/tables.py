@@ -7,6 +7,7 @@ import time
 from collections.abc import Mapping, Sequence
 
 from rich.text import Text
+from textual.binding import Binding, BindingType
 from textual.message import Message
 from textual.widgets import DataTable
 
@@ -37,6 +38,12 @@ class ModelTable(DataTable[Text | str]):
     across updates and posts `Chosen` (Enter / click) and `Highlighted`."""
 
     COLUMNS: tuple[str, ...] = ()
+    # DataTable's keys, handled as the app reads them (in order with the role screen's keys)
+    BINDINGS: list[BindingType] = [
+        Binding(b.key, b.action, b.description, show=False, priority=True)
+        for b in DataTable.BINDINGS
+        if isinstance(b, Binding)
+    ]
 
     class Chosen(Message):
         def __init__(self, table: ModelTable, key: str) -> None:
@@ -176,8 +183,14 @@ class ObjectsTable(ModelTable):
     (`StoredObject.edited_by_text`), when seen."""
 
     COLUMNS = ("Title", "Hazard", "Notes", "Edited by", "Seen")
+    shown: Mapping[str, StoredObject] = {}  # as last shown, by id (replaced, never changed)
+
+    def of_snapshot(self, snapshot_id: str) -> StoredObject | None:
+        """The object shown that was stored from snapshot `snapshot_id`, if any."""
+        return next((o for o in self.shown.values() if o.snapshot_id == snapshot_id), None)
 
     def show(self, objects: Sequence[StoredObject]) -> None:
+        self.shown = {o.object_id: o for o in objects}
         rows = []
         for o in objects:
             title = Text(o.title)
