@@ -6,7 +6,12 @@ STAMP  := $(VENV)/.installed-test
 BSTAMP := $(VENV)/.installed-bench
 DSTAMP := $(VENV)/.installed
 
-.PHONY: test lint pytest bench demo clean
+.PHONY: test lint pytest bench demo compile clean
+
+# Byte-compile the project's modules: an editable install does not, and where
+# PYTHONDONTWRITEBYTECODE is set every start compiles them again (0.1-0.2 s of a console's
+# start-up). Only what changed is compiled again.
+COMPILE := $(PY) -m compileall -q wmds wm_console wm_robots > /dev/null
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -41,7 +46,11 @@ bench: $(BSTAMP)
 
 # DEMO_ARGS: e.g. --reset (forget the last run's world model), --role analyst, --no-console
 demo: $(DSTAMP)
+	@$(COMPILE)
 	$(PY) -m wm_console.demo $(DEMO_ARGS)
+
+compile: $(DSTAMP)
+	$(COMPILE)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

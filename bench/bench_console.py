@@ -1,10 +1,13 @@
 """Benchmark of `wm-console`; prints progress on stderr and one JSON object as its last line.
 
 - ``map_render_ms``: median time to draw a 400x400-cell map into a 200x50-character region
-  the way `MapView.render` does: `render_grid` (braille), `compose_map` with a few markers
-  (2 robots with headings, 3 people, 5 POIs, 3 snapshots, 2 objects, 1 hazard) and the cursor,
-  joined into one rich `Text`. The map is synthetic (rooms, walls with doors, graded
-  occupancy, a quarter unknown), the view the one a new map gets (`fit_viewport`; the
+  the way `MapView` composes a frame: `render_grid` (braille), then `compose_rows` with a few
+  markers (2 robots with headings, 3 people, 5 POIs, 3 snapshots, 2 objects, 1 hazard) and
+  the cursor: each row as its text and style spans (the widget then converts only the rows
+  that changed into Textual strips). ``map_render_text_ms``: the same joined into one rich
+  `Text` (`compose_map`, what `MapView.render` returns for tests; the measure of
+  ``map_render_ms`` before the widget drew rows). The map is synthetic (rooms, walls with
+  doors, graded occupancy, a quarter unknown), the view the one a new map gets (`fit_viewport`; the
   fastest run is ``map_render_ms_best``). Also:
   ``map_render_ms_zoom1`` (the same at zoom 1, a quarter of the map), ``map_lines_ms``
   (`render_grid` + `map_lines`, no overlays) and ``map_textual_ms``: what Textual does next
@@ -14,7 +17,8 @@
 - ``startup_s``: median time from starting ``python -m wm_console --role commander
   --insecure`` (an embedded node on a private group) in a private tmux server until
   ``capture-pane`` shows the operation indicator (``OPERATION STOPPED``); the console is
-  quit with ctrl+q after each run; every run has a new data directory.
+  quit with ctrl+q after each run; every run has a new data directory. Before the consoles
+  run, the project is byte-compiled as `make demo` does (`byte_compile`).
 - ``idle_cpu_fraction``: the console's CPU time (utime + stime of its process, its children
   included, from /proc) over wall time, with a live map: a mapper robot process
   (``python -m wm_robots mapper --explore``) on the same private group publishes its map while
@@ -24,10 +28,64 @@
   the map widget is about three times larger) and ``mapper_cpu_fraction`` (the robot process
   over the first window, for scale).
 
-Everything runs on 127.0.0.1 with a random 239.255.x.y group and port; the tmux server and
-every process started are stopped at the end.
+The parts below run against the demo's team: both robots started as `wm_console.demo` starts
+them (``python -m wm_robots mapper --explore`` and ``surveyor``, each its own node) on one
+private group, and a console in the private tmux server once the map and both robots are on its
+screen.
 
-Usage: python bench/bench_console.py [--quick]   (about 45 s with --quick)
+- ``busy_cpu_fraction``: the commander's console (as ``idle_cpu_fraction``) with both robots
+  running, nobody touching it, over 20 s (60 s without --quick); also
+  ``busy_mapper_cpu_fraction`` and ``busy_surveyor_cpu_fraction`` (the robots' processes,
+  for scale) and ``busy_window_s``.
+- Under load, the same console once it holds command (``a``), with two CPU-bound processes
+  beside it (``python -c "while True: pass"``: on this 2-core machine the console, the robots,
+  tmux and this script share what is left), ``load_trials`` rounds (20; 50 without --quick).
+  Keys are sent with ``tmux send-keys`` and the screen read with ``capture-pane`` as fast as it
+  returns (the polling costs CPU too); a time is from just before the ``send-keys`` call to
+  the return of the first capture that shows the effect, so it holds one capture's cost
+  (``capture_ms_p50`` / ``_p99``: its resolution; ``send_keys_ms_p50``: the cost of sending).
+  A timeout (no effect within 10 s) counts as a sample of 10 s, and in ``*_timeouts``.
+  Each round:
+
+  - ``key_to_screen_ms_p99`` (and ``_p50``, ``_max``, ``_samples``, ``_timeouts``): ``u``
+    until the Update Position prompt is on the status line, Esc until it says "cancelled",
+    ``?`` until the help screen shows, Esc until it is gone (4 samples a round);
+  - ``dialog_open_ms_p99`` (the same statistics): ``r`` until the alert reason dialog's title
+    shows, and, after ``p`` and its pick prompt, Enter on the map until the POI label dialog's
+    title shows (each closed with Esc; 2 samples a round);
+  - ``keys_leaked``: ``p``, Enter and "corridor east" in one ``send-keys`` call, then ``r``
+    and "smoke seen" in one call: the characters that did not land in the dialog's field (read
+    from the screen once it shows all the text, or 10 s after the dialog showed; in order:
+    a character that landed out of order counts as not landed), plus one for each
+    thing the screen beneath did meanwhile (the top bar changed, e.g. the operation started;
+    an alert raised; another dialog open; the status line not the one Esc leaves;
+    a notification), each dialog then cancelled with Esc (and the screen put back if not);
+    also ``keys_leaked_trials``, ``keys_leaked_typed`` (characters typed) and
+    ``keys_leaked_side_effects`` (the first 10 seen).
+
+  ``key_to_screen_ms_p50_by`` and ``dialog_open_ms_p50_by``: the median of each key. Also
+  ``load_console_cpu_fraction`` (the console's CPU over the trials), ``load_s``,
+  ``load_cpu_hogs`` and ``loadavg_1m_after_load``.
+- ``soak_rss_growth_mb_per_h``: an operator's console (``--role operator --robot mapper``)
+  with both robots running raises its alert (``r``, a reason, Enter) and clears it (``R``)
+  10 s later, and so on (a raise every 20 s), each checked on its status line; VmRSS of its
+  process (/proc/PID/status) every 5 s; the least-squares slope in MB (2^20 bytes) per hour
+  over the window after a 60 s warm-up: ``soak_minutes`` long (10 with --quick, 30 without,
+  or ``--soak-minutes``). Also ``soak_rss_start_mb``, ``soak_rss_end_mb``,
+  ``soak_rss_max_mb`` (over the window), ``soak_cpu_fraction`` (the console's CPU over the
+  window), ``soak_actions`` (raises and clears confirmed on screen, warm-up included) and
+  ``soak_actions_not_confirmed``.
+
+``goals`` are those of issue 14; ``met`` says, for each key measured, whether it meets its
+goal (``keys_leaked``: 0). ``--only NAME[,NAME]`` runs some parts (render, startup, idle,
+busy, load, soak; default all): the keys of the others are absent, and not in ``met``.
+
+Everything runs on 127.0.0.1 with random 239.255.x.y groups and ports; the tmux server, the
+robots, the CPU-bound processes, every console and the temporary directory are stopped and
+removed at the end, also on Ctrl-C, SIGTERM or an error.
+
+Usage: python bench/bench_console.py [--quick] [--only PARTS] [--soak-minutes M]
+(with --quick: about 5 minutes before the soak on a loaded machine, then 11 of soak)
 """
 
 from __future__ import annotations
@@ -47,7 +105,7 @@ import sys
 import tempfile
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,6 +116,7 @@ import numpy.typing as npt
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from console_load import CommanderLoad, Driver, soak  # noqa: E402
 from rich.text import Text  # noqa: E402
 
 from wm_console.rendering.grid import (  # noqa: E402
@@ -67,10 +126,36 @@ from wm_console.rendering.grid import (  # noqa: E402
     map_lines,
     render_grid,
 )
-from wm_console.rendering.overlay import Cursor, Marker, MarkerKind, compose_map  # noqa: E402
+from wm_console.rendering.overlay import (  # noqa: E402
+    Cursor,
+    Marker,
+    MarkerKind,
+    compose_map,
+    compose_rows,
+)
 from wm_console.services import GridView  # noqa: E402
 
-GOALS = {"map_render_ms": 5.0, "startup_s": 1.5, "idle_cpu_fraction": 0.05}
+GOALS: dict[str, float] = {  # issue 14, points 2 and 3
+    "map_render_ms": 3.0,
+    "startup_s": 1.0,
+    "idle_cpu_fraction": 0.03,
+    "soak_rss_growth_mb_per_h": 5.0,
+    "busy_cpu_fraction": 0.05,
+    "key_to_screen_ms_p99": 100.0,
+    "dialog_open_ms_p99": 50.0,
+    "keys_leaked": 0,
+}
+PARTS = {  # part: its keys that have goals
+    "render": ("map_render_ms",),
+    "startup": ("startup_s",),
+    "idle": ("idle_cpu_fraction",),
+    "busy": ("busy_cpu_fraction",),
+    "load": ("key_to_screen_ms_p99", "dialog_open_ms_p99", "keys_leaked"),
+    "soak": ("soak_rss_growth_mb_per_h",),
+}
+TEAM_READY_S = 60.0  # the map and both robots on the console's screen
+SOAK_WARMUP_S = 60.0
+CPU_HOGS = 2
 GRID_SIZE = 400
 REGION = (200, 50)  # characters
 TERM = (120, 40)  # the tmux window of the startup and CPU runs
@@ -176,15 +261,19 @@ def bench_render(repeat: int) -> dict[str, Any]:
     zoom1 = Viewport(GRID_SIZE // 2, GRID_SIZE // 2, width, height, 1, MapMode.BRAILLE)
     cursor = Cursor(120, 200)
 
-    def widget_render(vp: Viewport) -> Text:  # as MapView.render
+    def widget_rows(vp: Viewport) -> list[Any]:  # as MapView composes a frame
+        return compose_rows(render_grid(grid, vp), vp, view, markers, (), cursor, unicode=True)
+
+    def whole_text(vp: Viewport) -> Text:  # as MapView.render (one Text: tests, snapshots)
         lines = compose_map(render_grid(grid, vp), vp, view, markers, (), cursor, unicode=True)
         return Text("\n").join(lines)
 
-    text = widget_render(fit)
+    text = whole_text(fit)
     result = {
-        "map_render_ms": median_ms(lambda: widget_render(fit), repeat),
-        "map_render_ms_best": best_ms(lambda: widget_render(fit), repeat),
-        "map_render_ms_zoom1": median_ms(lambda: widget_render(zoom1), repeat),
+        "map_render_ms": median_ms(lambda: widget_rows(fit), repeat),
+        "map_render_ms_best": best_ms(lambda: widget_rows(fit), repeat),
+        "map_render_ms_zoom1": median_ms(lambda: widget_rows(zoom1), repeat),
+        "map_render_text_ms": median_ms(lambda: whole_text(fit), repeat),
         "map_lines_ms": median_ms(lambda: map_lines(render_grid(grid, fit)), repeat),
         "map_textual_ms": textual_ms(text, width, height, max(20, repeat // 10)),
         "map_view": {"grid": [GRID_SIZE, GRID_SIZE], "region": list(REGION), "zoom": fit.zoom},
@@ -447,6 +536,164 @@ def bench_idle(
     }
 
 
+# -- the demo's team: both robots, busy, under load, soak ------------------------------------
+
+
+@contextlib.contextmanager
+def team_robots(net: Net, work: Path) -> Iterator[dict[str, subprocess.Popen[bytes]]]:
+    """The demo's robots, with its arguments (`wm_console.demo.ROBOTS`), on the private
+    group, each logging to WORK/team-NAME.log; stopped on leaving."""
+    from wm_console.demo import ROBOTS
+
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    try:
+        for kind, name, extra in ROBOTS:
+            with (work / f"team-{name}.log").open("wb") as robot_log:
+                procs[name] = subprocess.Popen(
+                    [sys.executable, "-m", "wm_robots", kind, "--name", name, *extra,
+                     *net.options(work / f"team-{name}")],
+                    cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                    stderr=robot_log, start_new_session=True,
+                )  # fmt: skip
+        yield procs
+    finally:
+        for proc in procs.values():
+            stop(proc)
+
+
+def check_robots(robots: dict[str, subprocess.Popen[bytes]], work: Path) -> None:
+    """A robot that exited makes the part's figures meaningless: say so, with its log."""
+    for name, proc in robots.items():
+        if proc.poll() is not None:
+            tail = (work / f"team-{name}.log").read_text(errors="replace")[-500:]
+            raise RuntimeError(f"the {name} exited ({proc.returncode}): {tail}")
+
+
+@contextlib.contextmanager
+def cpu_hogs(count: int) -> Iterator[list[subprocess.Popen[bytes]]]:
+    """`count` CPU-bound processes, each spinning on one core; stopped on leaving."""
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        for _ in range(count):
+            hog = [sys.executable, "-c", "while True: pass"]
+            procs.append(subprocess.Popen(hog, stdin=subprocess.DEVNULL, start_new_session=True))
+        yield procs
+    finally:
+        for proc in procs:
+            stop(proc)
+
+
+def cpu_fractions(pids: Sequence[int], seconds: float) -> list[float]:
+    """`cpu_fraction` of several process trees over the same window."""
+    hz = os.sysconf("SC_CLK_TCK")
+    before, t0 = [cpu_ticks(p) for p in pids], time.monotonic()
+    time.sleep(seconds)
+    after, t1 = [cpu_ticks(p) for p in pids], time.monotonic()
+    return [
+        round(sum(a[p] - b.get(p, 0) for p in a) / hz / (t1 - t0), 4)
+        for b, a in zip(before, after, strict=True)
+    ]
+
+
+def cpu_seconds(pid: int) -> float:
+    return sum(cpu_ticks(pid).values()) / os.sysconf("SC_CLK_TCK")
+
+
+def start_team_console(
+    tmux: Tmux, session: str, command: list[str], robots: dict[str, subprocess.Popen[bytes]],
+    work: Path, ready: Callable[[str], bool],
+) -> int:  # fmt: skip
+    """Start a console; its pid once `ready` and the map and both robots are on screen."""
+    t0 = time.monotonic()
+    tmux.start(session, command)
+    wait_screen(tmux, session, ready, 30.0)
+    pid = child_pid(tmux.pane_pid(session))
+    tmux.pids.append(pid)
+    try:
+        wait_screen(tmux, session, lambda s: has_map(s) and all(n in s for n in robots),
+                    TEAM_READY_S, poll=0.1)  # fmt: skip
+    except RuntimeError:
+        check_robots(robots, work)
+        raise
+    log(f"{session}: the map and both robots on screen {time.monotonic() - t0:.1f} s after start")
+    return pid
+
+
+def bench_commander(
+    tmux: Tmux, net: Net, work: Path, robots: dict[str, subprocess.Popen[bytes]],
+    parts: set[str], busy_s: float, trials: int,
+) -> dict[str, Any]:  # fmt: skip
+    """``busy``: the commander's console untouched; ``load``: the key trials beside CPU
+    hogs (see the module's docstring)."""
+    session = "commander"
+    command = console_command(net, work / "team-commander")
+    pid = start_team_console(tmux, session, command, robots, work, lambda s: READY_TEXT in s)
+    result: dict[str, Any] = {}
+    if "busy" in parts:
+        time.sleep(1.0)  # the first screen's work is done
+        pids = [pid, robots["mapper"].pid, robots["surveyor"].pid]
+        console, mapper, surveyor = cpu_fractions(pids, busy_s)
+        check_robots(robots, work)
+        log(f"busy console over {busy_s:.0f} s: {console} (mapper {mapper}, surveyor {surveyor})")
+        result.update(busy_cpu_fraction=console, busy_mapper_cpu_fraction=mapper,
+                      busy_surveyor_cpu_fraction=surveyor, busy_window_s=busy_s)  # fmt: skip
+    if "load" in parts:
+        result.update(bench_load(Driver(tmux, session), pid, trials))
+        check_robots(robots, work)
+    quit_console(tmux, session)
+    return result
+
+
+def bench_load(driver: Driver, pid: int, trials: int) -> dict[str, Any]:
+    driver.send("a")
+    screen, held = driver.wait(lambda s: "COMMAND HELD" in s.splitlines()[0])
+    if held is None:
+        raise RuntimeError(f"the commander did not take command; screen:\n{screen}")
+    load = CommanderLoad(driver, log)
+    with cpu_hogs(CPU_HOGS) as hogs:
+        time.sleep(1.0)  # the hogs spinning
+        t0, cpu0 = time.monotonic(), cpu_seconds(pid)
+        for i in range(trials):
+            load.keys_trial()
+            load.dialog_trial()
+            load.leaks_trial()
+            if (i + 1) % 5 == 0 or i + 1 == trials:
+                keys_ms = statistics.median(load.key_to_screen.samples)
+                dialog_ms = statistics.median(load.dialog.samples)
+                log(f"load round {i + 1}/{trials}: key p50 {keys_ms:.0f} ms,"
+                    f" dialog p50 {dialog_ms:.0f} ms, leaked {load.leaked}")  # fmt: skip
+        elapsed, cpu = time.monotonic() - t0, cpu_seconds(pid) - cpu0
+        if any(hog.poll() is not None for hog in hogs):
+            raise RuntimeError("a CPU hog exited during the load trials")
+    result = load.result()
+    result.update(
+        load_trials=trials, load_s=round(elapsed, 1), load_cpu_hogs=CPU_HOGS,
+        load_console_cpu_fraction=round(cpu / elapsed, 4),
+        loadavg_1m_after_load=round(os.getloadavg()[0], 2),
+    )  # fmt: skip
+    log(f"under load: {result}")
+    return result
+
+
+def bench_soak(
+    tmux: Tmux, net: Net, work: Path, robots: dict[str, subprocess.Popen[bytes]],
+    window_s: float,
+) -> dict[str, Any]:  # fmt: skip
+    session = "soak"
+    command = [sys.executable, "-m", "wm_console", "--role", "operator", "--robot", "mapper",
+               *net.options(work / "soak-operator")]  # fmt: skip
+    pid = start_team_console(
+        tmux, session, command, robots, work, lambda s: "Operating mapper" in s
+    )
+    log(f"soak: {SOAK_WARMUP_S:.0f} s warm-up, then {window_s / 60:.1f} min")
+    result = soak(Driver(tmux, session), pid, lambda: cpu_seconds(pid), SOAK_WARMUP_S,
+                  window_s, log)  # fmt: skip
+    check_robots(robots, work)
+    log(f"soak: {result}")
+    quit_console(tmux, session)
+    return result
+
+
 def stop(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):
@@ -473,30 +720,104 @@ def conditions(tmux_binary: str | None) -> dict[str, Any]:
     }
 
 
+def parts_option(text: str) -> set[str]:
+    parts = {part.strip() for part in text.split(",") if part.strip()}
+    unknown = parts - set(PARTS)
+    if unknown or not parts:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give one or more of {', '.join(PARTS)}, comma-separated"
+        )
+    return parts
+
+
+def minutes_option(text: str) -> float:
+    try:
+        minutes = float(text)
+    except ValueError:
+        minutes = -1.0
+    if not 0 < minutes < 24 * 60:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of minutes > 0")
+    return minutes
+
+
+def on_sigterm(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)  # the finally blocks stop everything started
+
+
+def run_tmux_parts(
+    tmux: Tmux, work: Path, parts: set[str], quick: bool, soak_minutes: float
+) -> dict[str, Any]:
+    result: dict[str, Any] = {}
+    if "startup" in parts:
+        result.update(bench_startup(tmux, work, 3 if quick else 7))
+    if "idle" in parts:
+        windows = (5.0, 10.0, 5.0) if quick else (10.0, 30.0, 30.0)
+        result.update(bench_idle(tmux, work, *windows))
+    if parts & {"busy", "load", "soak"}:
+        net = Net.private()
+        with team_robots(net, work) as robots:
+            if parts & {"busy", "load"}:
+                busy_s, trials = (20.0, 20) if quick else (60.0, 50)
+                result.update(bench_commander(tmux, net, work, robots, parts, busy_s, trials))
+            if "soak" in parts:
+                result.update(bench_soak(tmux, net, work, robots, soak_minutes * 60))
+    return result
+
+
+def byte_compile() -> None:
+    """Byte-compile the project as `make demo` does (an editable install does not, and with
+    PYTHONDONTWRITEBYTECODE set every console start would compile its modules again)."""
+    subprocess.run(
+        [sys.executable, "-m", "compileall", "-q", "wmds", "wm_console", "wm_robots"],
+        cwd=REPO, check=True, stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer runs, shorter windows")
+    parser.add_argument(
+        "--only", type=parts_option, default=set(PARTS), metavar="NAME[,NAME]",
+        help=f"run only these parts ({', '.join(PARTS)}; default all)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--soak-minutes", type=minutes_option, metavar="M",
+        help="the soak's window after its 60 s warm-up (default 10 with --quick, else 30)",
+    )  # fmt: skip
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, on_sigterm)
+    parts: set[str] = args.only
+    soak_minutes = args.soak_minutes or (10.0 if args.quick else 30.0)
     started = time.monotonic()
     tmux_binary = shutil.which("tmux")
-    result: dict[str, Any] = {"quick": args.quick, "conditions": conditions(tmux_binary)}
-    result.update(bench_render(200 if args.quick else 1000))
-    if tmux_binary is None:
-        log("tmux is not installed: startup_s and idle_cpu_fraction are not measured")
-        result.update(startup_s=None, idle_cpu_fraction=None)
-    else:
+    result: dict[str, Any] = {
+        "quick": args.quick,
+        "parts": [part for part in PARTS if part in parts],
+        "conditions": conditions(tmux_binary),
+    }
+    if "render" in parts:
+        result.update(bench_render(200 if args.quick else 1000))
+    tmux_parts = parts - {"render"}
+    if tmux_parts and tmux_binary is None:
+        missing = [key for part in PARTS if part in tmux_parts for key in PARTS[part]]
+        log(f"tmux is not installed: {', '.join(missing)} are not measured")
+        result.update(dict.fromkeys(missing))
+    elif tmux_parts:
+        byte_compile()
         tmux = Tmux(tmux_binary)
-        try:
-            with tempfile.TemporaryDirectory(prefix="bench-console-") as tmp:
-                work = Path(tmp)
-                result.update(bench_startup(tmux, work, 3 if args.quick else 7))
-                windows = (5.0, 10.0, 5.0) if args.quick else (10.0, 30.0, 30.0)
-                result.update(bench_idle(tmux, work, *windows))
-        finally:
-            tmux.kill()
+        with tempfile.TemporaryDirectory(prefix="bench-console-") as tmp:
+            try:
+                result.update(run_tmux_parts(tmux, Path(tmp), tmux_parts, args.quick,
+                                             soak_minutes))  # fmt: skip
+            finally:
+                tmux.kill()  # before the directory goes: the consoles write in it
     result["conditions"]["loadavg_1m_at_end"] = round(os.getloadavg()[0], 2)
     result["goals"] = GOALS
-    result["met"] = {k: (result[k] is not None and result[k] <= goal) for k, goal in GOALS.items()}
+    result["met"] = {
+        key: (result[key] is not None and result[key] <= goal)
+        for key, goal in GOALS.items()
+        if key in result
+    }
     result["wall_s"] = round(time.monotonic() - started, 1)
     print(json.dumps(result))
 

@@ -51,7 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="whose console: the system commander, a robot operator (with --robot), the analyst",
     )
     parser.add_argument("--robot", metavar="NAME", help="the robot an operator commands")
-    parser.add_argument("--name", metavar="NAME", help="this console's name (default: its role)")
+    parser.add_argument(
+        "--name",
+        metavar="NAME",
+        help="this console's name (default: its role); not with --attach: the node's is shown",
+    )
     parser.add_argument(
         "--attach",
         metavar="DIR|URL",
@@ -66,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = build_parser().parse_args(argv)
+    if args.attach and args.name is not None:
+        raise UsageError(
+            "--name names an embedded node: an attached console shows its node's own name"
+            " (the one it was started with: wmds run --name NAME)"
+        )
     if args.credential and not args.attach:
         credential = load_node_credential(args.credential)
         if args.name is None:
@@ -121,7 +130,9 @@ async def run_console(args: argparse.Namespace, config: Any) -> int:
         except RestStoreError as exc:
             fail(str(exc))
             return EXIT_FAIL
-        session = ConsoleSession(store, None, role=args.role, robot=args.robot, name=args.name)
+        # The node's own name (never --name: the console does not rename the node it
+        # attaches to), and the node's own peers, heard times included.
+        session = ConsoleSession(store, store, role=args.role, robot=args.robot)
 
         async def stop() -> None:
             store.close()

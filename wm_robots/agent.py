@@ -7,6 +7,8 @@ stops when commands stop arriving, after `MapperConfig.teleop_timeout_s`); local
 particle filter against the map it is building (SLAM-lite: each scan is integrated at the
 filter's estimate); builds the `OccupancyMap`; explores frontiers autonomously in ``explore``
 mode. Each tick returns the command, its pose estimate, the changed map tiles and a status.
+A restarted mapper resumes from the map it published (`resume_map`) and takes in cells of
+received maps it does not know (`merge_map`): its map only ever grows.
 
 `SurveyorAgent` (the surveillance robot): receives a map (int8 occupancy cells plus meta) and an
 initial pose estimate; localises with a particle filter in the received map; on `goto_poi` plans
@@ -211,6 +213,34 @@ class MapperAgent:
         self._failed.clear()
         self._blocked_since = None
         self._backoff_until = -math.inf
+
+    # ----------------------------------------------------------------------- held map
+    def resume_map(self, cells: npt.ArrayLike, meta: dict[str, Any]) -> int:
+        """Start from a map published earlier (int8 cells ``[gy, gx]`` and their GridMeta
+        fields): the map takes that grid's geometry (resolution, origin, size, tiles) and its
+        cells; what this agent has mapped already is kept over them. Returns the cells taken
+        from the grid. `ValueError` for a grid that does not fit its meta."""
+        grid = np.asarray(cells)
+        res, ox, oy = float(meta["resolution"]), float(meta["origin_x"]), float(meta["origin_y"])
+        width, height = int(meta["width"]), int(meta["height"])
+        if grid.shape != (height, width):
+            raise ValueError(f"cells {grid.shape} do not match meta {width}x{height}")
+        old = self.map
+        new = OccupancyMap(res, width, height, ox, oy, int(meta["tile_size"]), old.params)
+        if old.known.any():  # mapped before the held map came: these cells are newer
+            new.merge_known(old.to_occupancy(), old.origin_x, old.origin_y, old.resolution)
+        taken = new.merge_known(grid, ox, oy, res)
+        new.generation = old.generation + 1  # a new layout: the publisher re-sends the meta
+        self.map = new
+        self.pf.field = None  # rebuilt from the new map at the next update
+        return taken
+
+    def merge_map(self, cells: npt.ArrayLike, meta: dict[str, Any]) -> int:
+        """Take the cells of a (received) map that this agent's map does not know yet
+        (`OccupancyMap.merge_known`); returns how many."""
+        return self.map.merge_known(
+            cells, float(meta["origin_x"]), float(meta["origin_y"]), float(meta["resolution"])
+        )
 
     # --------------------------------------------------------------------------- tick
     def tick(

@@ -2,10 +2,13 @@
 
 ``wm-robot mapper --name NAME [--world FILE] [--seed N] [--explore] [node options]`` and
 ``wm-robot surveyor --name NAME [--initial-pose X,Y,HEADING] ...``. The node options are the
-ones of `wmds run` (`wmds.node_options`). Bad arguments (including a world file that does not
-load or a start pose in a wall): one line on stderr, exit 2. Runtime failures: one line, exit 1.
+ones of `wmds run` (`wmds.node_options`). A robot started again with the same data directory
+resumes where it stopped (its stored pose; the mapper its map), unless given `--start` or
+`--spawn`. Bad arguments (including a world file that does not load or a start pose in a
+wall): one line on stderr, exit 2. Runtime failures: one line, exit 1.
 SIGINT, SIGTERM and SIGHUP stop the robot cleanly (exit 0). Once up, it prints one line on
-stdout: ``wm-robot KIND: node NODE_ID (NAME) up, role robot, ...``.
+stdout: ``wm-robot KIND: node NODE_ID (NAME) up, role robot, ..., data DIR, START`` (START
+says where it started: resumed at its stored pose, or at its spawn pose and why).
 """
 
 from __future__ import annotations
@@ -118,7 +121,14 @@ def build_parser() -> argparse.ArgumentParser:
             "--start",
             type=_pose,
             metavar="X,Y[,H]",
-            help="true start pose (default: the world's spawn pose for this robot)",
+            help="true start pose (default: where it stopped last, as its data directory"
+            " holds it, else the world's spawn pose for this robot)",
+        )
+        sub.add_argument(
+            "--spawn",
+            action="store_true",
+            help="start at the world's spawn pose even when its data directory holds where it"
+            " stopped (the mapper still starts from the map it holds)",
         )
         sub.add_argument(
             "--jaus-id",
@@ -207,7 +217,12 @@ async def _run(args: argparse.Namespace, prog: str, world: Any, config: Any) -> 
     from wm_robots.runner import make_runner
     from wmds.aio import Node
 
-    extra: dict[str, Any] = {"seed": args.seed, "start_pose": args.start, "jaus_node": args.jaus_id}
+    extra: dict[str, Any] = {
+        "seed": args.seed,
+        "start_pose": args.start,
+        "resume": not args.spawn,
+        "jaus_node": args.jaus_id,
+    }
     if args.kind == "mapper":
         extra["explore"] = args.explore
     else:
@@ -235,7 +250,7 @@ async def _run(args: argparse.Namespace, prog: str, world: Any, config: Any) -> 
                 print(
                     f"{prog}: node {node.node_id} ({node.name}) up, role robot ({args.kind}),"
                     f" jaus {runner.jaus_transport}, group {config.group}:{config.port} via"
-                    f" {config.iface}, data {config.data_dir}",
+                    f" {config.iface}, data {config.data_dir}, {runner.start_at.note}",
                     flush=True,
                 )
                 await runner.run(stop)

@@ -12,6 +12,11 @@ cells at the same place in their tile (it shifts by whole tiles), like
 `OccupancyGrid.grown_to_include`; `generation` counts growths, so a publisher knows when to send
 a new meta.
 
+A map can start from cells published earlier (`merge_known`, e.g. a restarted robot's held
+map): a cell known there and unknown here takes that value back as log-odds (its percentage's
+logit, clamped); a cell known here keeps its own. The known cells never shrink, so a map
+merged with a grid and published never has fewer known cells than that grid.
+
 One update per cell per scan: a cell crossed by several beams of a scan gets `l_free` once, a
 hit cell gets `l_occ` once, and a cell both hit and crossed in one scan counts as hit.
 
@@ -327,6 +332,61 @@ class OccupancyMap:
         out[ok] = self.logodds[gy[ok], gx[ok]]
         return out
 
+    def merge_known(
+        self, cells: npt.ArrayLike, origin_x: float, origin_y: float, resolution: float
+    ) -> int:
+        """Take the cells of a grid (int8 ``[gy, gx]``, -1 unknown, 0..100, outer corner of
+        cell (0, 0) at the origin) where this map knows nothing, growing it by whole tiles to
+        hold them; cells known here stay as they are. The grid must share the resolution and
+        lie on this map's cell lattice (`ValueError` otherwise). Returns the cells taken; their
+        tiles are reported changed."""
+        grid = np.asarray(cells)
+        if grid.ndim != 2:
+            raise ValueError(f"cells must be a 2-D grid, got shape {grid.shape}")
+        if grid.size and (grid.min() < UNKNOWN or grid.max() > 100):
+            raise ValueError("cells must be -1 (unknown) or 0..100")
+        if not math.isclose(resolution, self.resolution, rel_tol=1e-9):
+            raise ValueError(f"resolution {resolution} m is not this map's {self.resolution} m")
+        shift = ((origin_x - self.origin_x) / self.resolution,
+                 (origin_y - self.origin_y) / self.resolution)  # fmt: skip
+        if not all(math.isfinite(v) and abs(v - round(v)) < 1e-6 for v in shift):
+            raise ValueError(
+                f"origin ({origin_x}, {origin_y}) is not on this map's cell lattice"
+                f" (offset {shift[0]:.3f}, {shift[1]:.3f} cells)"
+            )
+        known = np.argwhere(grid >= 0)
+        if len(known) == 0:
+            return 0
+        res = self.resolution
+        (gy0, gx0), (gy1, gx1) = known.min(axis=0), known.max(axis=0)
+        dx, dy = round(shift[0]), round(shift[1])
+        if dx + gx0 < 0 or dy + gy0 < 0 or dx + gx1 >= self.width or dy + gy1 >= self.height:
+            lo = (origin_x + (gx0 + 0.5) * res, origin_y + (gy0 + 0.5) * res)
+            hi = (origin_x + (gx1 + 0.5) * res, origin_y + (gy1 + 0.5) * res)
+            self.ensure_contains(lo[0], lo[1], hi[0], hi[1])
+            dx = round((origin_x - self.origin_x) / res)  # growth moved the origin
+            dy = round((origin_y - self.origin_y) / res)
+        # The overlap of the grid with this map, in both index spaces.
+        x0, y0 = max(0, dx), max(0, dy)
+        x1, y1 = min(self.width, dx + grid.shape[1]), min(self.height, dy + grid.shape[0])
+        if x0 >= x1 or y0 >= y1:
+            return 0
+        src = grid[y0 - dy : y1 - dy, x0 - dx : x1 - dx]
+        view = (slice(y0, y1), slice(x0, x1))
+        take = (src >= 0) & ~self.known[view]
+        taken = int(np.count_nonzero(take))
+        if taken:
+            self.logodds[view][take] = self._logodds_of(src[take])
+            self.known[view][take] = True
+            self._changed.update(_tiles_of(np.argwhere(take), y0, x0, self.tile_size))
+        return taken
+
+    def _logodds_of(self, percent: npt.NDArray[np.generic]) -> npt.NDArray[np.float32]:
+        """Log-odds of exported cells (0..100), clamped: `to_occupancy` gives them back."""
+        p = np.clip(percent.astype(np.float64) / 100.0, 1e-6, 1.0 - 1e-6)
+        lo = np.log(p / (1.0 - p))
+        return np.clip(lo, self.params.l_min, self.params.l_max).astype(np.float32)
+
     def take_changed_tiles(self) -> set[TileIndex]:
         """Tiles (tx, ty) whose exported cells changed since the last call (all tiles holding
         known cells after a growth); resets the record."""
@@ -385,5 +445,8 @@ def _tiles_of(cells: npt.NDArray[np.int64], gy0: int, gx0: int, size: int) -> se
     """Tiles (tx, ty) of cells given as (gy, gx) rows offset by (gy0, gx0)."""
     if len(cells) == 0:
         return set()
-    tiles = np.unique((cells + np.array([gy0, gx0])) // size, axis=0)
-    return {(int(tx), int(ty)) for ty, tx in tiles}
+    ty = (cells[:, 0] + gy0) // size
+    tx = (cells[:, 1] + gx0) // size
+    span = int(tx.max()) + 1
+    # One integer per tile: a 1-D unique is much faster than np.unique(axis=0).
+    return {(int(i % span), int(i // span)) for i in np.unique(ty * span + tx)}

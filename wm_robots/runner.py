@@ -31,6 +31,17 @@ anyone, and replication brings the missed records when the network is back).
 Ids: a robot's key segment is its node id (what `wm_console.services.session` uses).
 Identifiers of robots are stable across restarts (the node keeps its id in its data
 directory); a command already acknowledged (the ack names its id) is not run again.
+
+Restarts (`wm_robots.resume`): a robot whose store holds its own last self-location starts
+there (simulated truth and localisation, heading too) unless told where (`start_pose`) or
+told not to (`resume=False`); a stored pose the world does not allow gives the spawn pose,
+with a log line saying why. On stopping it writes its self-location once more, so the next
+start is where it stopped. The mapper starts from the map its store holds (its own earlier
+tiles and whatever it received, the held meta's geometry kept), waiting at most
+`RunnerConfig.map_wait_s` for the team's when it holds none, and keeps taking in cells of
+held tiles it does not know: a tile it publishes never has fewer known cells than the
+version it held (a version arriving between a merge and the next publication excepted; the
+mapper is the map's only writer, so only a store that lost its own writes meets one).
 """
 
 from __future__ import annotations
@@ -58,12 +69,21 @@ from wm_robots.agent import (
 )
 from wm_robots.authority import Writer, may_command, may_teleoperate
 from wm_robots.kinematics import Pose
-from wm_robots.sim import RobotSim
+from wm_robots.resume import StartPose, choose_start, map_settled
+from wm_robots.sim import RobotSim, SimConfig
 from wm_robots.world import World, spawn_pose
 from wmds.aio import Node
+from wmds.core.errors import WmdsError
 from wmds.core.record import Entry, Record
 from wmds.services import ontology as o
-from wmds.services.grid import GridMeta, GridPublisher, GridSubscriber, GridUpdate, OccupancyGrid
+from wmds.services.grid import (
+    GridMeta,
+    GridPublisher,
+    GridSubscriber,
+    GridUpdate,
+    OccupancyGrid,
+    tiles_where,
+)
 from wmds.services.jaus import Code, LocalComponent, TransportService
 from wmds.services.jaus_messages import JausId, parse_node
 from wmds.services.snapshots import SnapshotStore
@@ -81,7 +101,8 @@ ROBOT_TOPICS = (o.TEAM, o.POSITIONS, o.POIS, o.COMMANDS, o.TELEOP, o.MAP, o.SNAP
 class RunnerConfig:
     """Rates of a runner: the control loop (`rate_hz`), the self-location, the status (at most,
     and at least every `status_heartbeat_s`), the map (mapper: publish; surveyor: take the
-    received map into the agent), and how long a goto_poi waits for its POI to arrive."""
+    received map into the agent), how long a goto_poi waits for its POI to arrive, and how
+    long a mapper holding no map waits at start for the team's (at most)."""
 
     rate_hz: float = 10.0
     location_hz: float = 4.0
@@ -89,11 +110,14 @@ class RunnerConfig:
     status_heartbeat_s: float = 5.0
     map_hz: float = 1.0
     poi_wait_s: float = 3.0
+    map_wait_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "location_hz", "status_hz", "map_hz"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not self.map_wait_s >= 0:
+            raise ValueError(f"map_wait_s must be >= 0, got {self.map_wait_s!r}")
 
 
 @dataclass(slots=True)
@@ -139,7 +163,9 @@ class RobotRunner(ABC):
 
     ``runner = MapperRunner(node, world, seed=1); await runner.start(); await runner.run(stop)``
     where `stop` is an `asyncio.Event`; ``await runner.close()`` after. The node is the
-    caller's (started before `start`, stopped after `close`).
+    caller's (started before the runner is made: its store says where the robot stopped,
+    stopped after `close`). `start_pose` puts the robot there; without it, it resumes at its
+    stored pose (unless `resume` is False) or starts at the world's spawn pose.
     """
 
     kind: ClassVar[str]
@@ -151,6 +177,7 @@ class RobotRunner(ABC):
         *,
         seed: int = 1,
         start_pose: tuple[float, float, float] | None = None,
+        resume: bool = True,
         jaus_node: str | None = None,
         config: RunnerConfig | None = None,
     ) -> None:
@@ -162,14 +189,14 @@ class RobotRunner(ABC):
         sim_seed, agent_seed = np.random.SeedSequence(seed).spawn(2)
         sim_rng = np.random.default_rng(sim_seed)
         self.agent_rng = np.random.default_rng(agent_seed)
-        pose = start_pose if start_pose is not None else spawn_pose(world, self.kind)
-        self.sim = RobotSim(world, pose, sim_rng)
+        self.wm = WorldModel(node)
+        self.start_at: StartPose = self._start_pose(world, start_pose, resume)
+        self.sim = RobotSim(world, self.start_at.pose, sim_rng)
         subsystem, number = parse_node(
             jaus_node or node.config.jaus_id or DEFAULT_JAUS_NODE[self.kind]
         )
         self.jaus_transport = JausId(subsystem, number, 1)
         self.jaus_robot = JausId(subsystem, number, ROBOT_COMPONENT)
-        self.wm = WorldModel(node)
         self.stats = LoopStats()
         self.v = 0.0
         self.w = 0.0
@@ -202,6 +229,27 @@ class RobotRunner(ABC):
         return None
 
     # -- lifecycle -------------------------------------------------------------------------
+
+    def _start_pose(
+        self, world: World, given: tuple[float, float, float] | None, resume: bool
+    ) -> StartPose:
+        if given is not None:
+            pose = (float(given[0]), float(given[1]), float(given[2]))
+            return StartPose(pose, False, "at the given start pose")
+        spawn = spawn_pose(world, self.kind)
+        if not resume:
+            return StartPose(spawn, False, "at its spawn pose (not resuming its stored one)")
+        try:
+            entry = self.wm.get(o.POSITIONS, o.location_key(self.robot_id))
+        except WmdsError as exc:  # a node not holding positions: nothing to resume from
+            log.warning("%s: cannot read its stored pose: %s", self.kind, exc)
+            entry = None
+        start = choose_start(world, entry, self.robot_id, spawn, SimConfig().radius)
+        if start.resumed:
+            log.info("%s %s", self.kind, start.note)
+        elif entry is not None and entry.value is not None:
+            log.warning("%s starts %s", self.kind, start.note)
+        return start
 
     async def start(self) -> None:
         """Connect to the node's Transport Service and publish the robot's team info."""
@@ -237,8 +285,12 @@ class RobotRunner(ABC):
         self._velocity_dot = _dot(entry)  # an old velocity is old: age infinite
 
     async def close(self) -> None:
-        """Stop the robot (zero command) and disconnect; the node stays the caller's."""
+        """Stop the robot (zero command), write where it stopped and disconnect; the node
+        stays the caller's."""
         self.v = self.w = 0.0
+        if self._component is not None and self.stats.ticks:
+            with contextlib.suppress(Exception):  # stopping must not fail on a last write
+                self._publish_location()
         if self._component is not None:
             self._component.close()
             self._component = None
@@ -435,20 +487,25 @@ class RobotRunner(ABC):
             progress=progress,
         )
 
-    def _publish_outputs(self, wall: float) -> None:
+    def _publish_location(self) -> None:
         pose = self.pose
-        if pose is not None and wall - self._last_location >= 1.0 / self.config.location_hz:
+        if pose is None:
+            return
+        self._publish_model(
+            o.POSITIONS,
+            o.location_key(self.node.node_id),
+            o.Location,
+            x=float(pose.x),
+            y=float(pose.y),
+            heading=_wrap(float(pose.theta)),
+            source="self-located",
+            stamp_ms=_now_ms(),
+        )
+
+    def _publish_outputs(self, wall: float) -> None:
+        if wall - self._last_location >= 1.0 / self.config.location_hz and self.pose is not None:
             self._last_location = wall
-            self._publish_model(
-                o.POSITIONS,
-                o.location_key(self.node.node_id),
-                o.Location,
-                x=float(pose.x),
-                y=float(pose.y),
-                heading=_wrap(float(pose.theta)),
-                source="self-located",
-                stamp_ms=_now_ms(),
-            )
+            self._publish_location()
         mode, goal, progress, message = self.status()
         progress = max(0.0, min(1.0, round(progress, 2)))
         said = (mode, goal, progress, _text(message))
@@ -503,12 +560,23 @@ class MapperRunner(RobotRunner):
         )
         self.output: MapperOutput | None = None
         self.publisher: GridPublisher | None = None
+        self.held: GridSubscriber | None = None  # the map this node holds (own tiles too)
+        self.resumed_cells = 0  # known cells taken from the held map at start
+        self._held_tiles: set[tuple[int, int]] | None = set()  # changed since a merge; None: all
+        self._merge_problem = ""
         self._map_dirty = True
         self._last_map = -math.inf
         self._exploring_command: _Pending | None = None
 
     async def start(self) -> None:
         await super().start()
+        if self.held is None:
+            self.held = GridSubscriber(self.node)
+            self.held.add_listener(self._on_held)
+            await self.held.start()
+            if self.held.grid is None and self.config.map_wait_s > 0:
+                await self._wait_for_team_map(self.held)
+            self._resume_map(self.held)
         if self.publisher is None:
             self.publisher = GridPublisher(self.node, max_rate_hz=self.config.map_hz * 1.25)
 
@@ -518,7 +586,85 @@ class MapperRunner(RobotRunner):
                 self.publish_map(force=True)
             self.publisher.close()
             self.publisher = None
+        if self.held is not None:
+            await self.held.close()
+            self.held = None
         await super().close()
+
+    # -- the held map ----------------------------------------------------------------------
+
+    def _on_held(self, update: GridUpdate) -> None:
+        if update.reloaded or self._held_tiles is None:
+            self._held_tiles = None
+        else:
+            self._held_tiles |= update.tiles
+
+    async def _wait_for_team_map(self, held: GridSubscriber) -> None:
+        """Holding no map: wait (at most `map_wait_s`) for the team's to arrive by catch-up,
+        until no peer heard knows map records this node lacks."""
+        loop = asyncio.get_running_loop()
+        began = loop.time()
+        changed = asyncio.Event()
+        remove = held.add_listener(lambda update: changed.set())
+        interval = self.node.config.beacon_interval
+        try:
+            while True:
+                elapsed = loop.time() - began
+                if map_settled(self.node.peers(), held.grid is not None, elapsed, interval):
+                    break
+                left = self.config.map_wait_s - elapsed
+                if left <= 0:
+                    log.warning("mapper: the team's map did not arrive in %.1f s", elapsed)
+                    break
+                changed.clear()  # peers' states change without an event: look again soon
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(changed.wait(), min(left, 0.1))
+        finally:
+            remove()
+
+    def _resume_map(self, held: GridSubscriber) -> None:
+        """Start the agent's map from the held one (its geometry and cells)."""
+        self._held_tiles = set()
+        grid = held.grid
+        if grid is None:
+            return
+        try:
+            self.resumed_cells = self.agent.resume_map(grid.data, grid.meta.to_value())
+        except ValueError as exc:
+            log.warning("mapper: not starting from the held map: %s", exc)
+            return
+        tiles = len(tiles_where(grid.meta, grid.data >= 0))
+        log.info("mapper: starting from the held map, %d tiles with %d known cells",
+                 tiles, self.resumed_cells)  # fmt: skip
+
+    def _merge_held(self) -> None:
+        """Take the cells of the held map the agent's does not know (tiles received, or a
+        held version with more known cells than the agent's)."""
+        held, tiles = self.held, self._held_tiles
+        if tiles == set() or held is None or held.grid is None:
+            return
+        self._held_tiles = set()
+        grid = held.grid
+        meta = grid.meta.to_value()
+        parts = [(grid.data, meta)] if tiles is None else []
+        for tx, ty in sorted(tiles or ()):  # only the tiles that changed: cheap at 1 Hz
+            if grid.meta.has_tile(tx, ty):
+                rows, cols = grid.meta.tile_slices(tx, ty)
+                res = grid.meta.resolution
+                where = {**meta, "origin_x": grid.meta.origin_x + cols.start * res,
+                         "origin_y": grid.meta.origin_y + rows.start * res}  # fmt: skip
+                parts.append((grid.tile(tx, ty), where))
+        try:
+            taken = sum(self.agent.merge_map(cells, where) for cells, where in parts)
+        except ValueError as exc:
+            if str(exc) != self._merge_problem:  # once per problem, not once a second
+                log.warning("mapper: the held map cannot be merged: %s", exc)
+            self._merge_problem = str(exc)
+            return
+        self._merge_problem = ""
+        if taken:
+            self._map_dirty = True
+            log.info("mapper: took %d known cells of the held map", taken)
 
     @property
     def pose(self) -> Pose | None:
@@ -545,7 +691,9 @@ class MapperRunner(RobotRunner):
                 self.ack(pending, "in_progress", "exploring")
 
     def publish_map(self, *, force: bool = False) -> None:
-        """Publish the map if it changed (the publisher sends only the changed tiles)."""
+        """Publish the map if it changed (the publisher sends only the changed tiles), with
+        the cells of the held map it lacked: known cells are never taken back."""
+        self._merge_held()
         if self.publisher is None or not (self._map_dirty or force):
             return
         self._map_dirty = False

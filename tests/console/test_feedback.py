@@ -456,7 +456,9 @@ def bindings(screen: type[RoleScreen]) -> dict[str, set[str]]:
     return found
 
 
-KEY_NAMES = {"?": "question_mark", "Delete": "delete", "Enter": "enter"}
+KEY_NAMES = {
+    "?": "question_mark", "F1": "f1", "Delete": "delete", "Enter": "enter", "Space": "space",
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("screen", [CommanderScreen, OperatorScreen, AnalystScreen])

@@ -8,18 +8,23 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from rich.console import Console
+from rich.style import Style
 from rich.text import Text
 
+from wm_console.rendering.annotations import HATCH, AnnotationStyles, annotation_highlights
 from wm_console.rendering.grid import MapMode, MapStyles, Viewport, render_grid
 from wm_console.rendering.overlay import (
     Cursor,
     Highlight,
     Marker,
     MarkerKind,
+    Thumbnail,
     compose_map,
     heading_arrow,
     markers_at,
     place_marker,
+    place_snapshots,
+    snapshots_at,
 )
 
 BLANK = "\u2800"
@@ -244,3 +249,184 @@ def test_ascii_map_mode_overlay() -> None:
 def test_render_viewport_mismatch_raises() -> None:
     with pytest.raises(ValueError):
         compose_map(RENDER, Viewport(8, 8, 5, 2), GEO)
+
+
+# -- annotations ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Note:
+    """An annotation as the console shows it (`AnnotationView` has these fields)."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    label: str
+    text: str = ""
+
+
+def bg_at(line: Text, col: int) -> str:
+    style = line.get_style_at_offset(CONSOLE, col)
+    return "" if style.bgcolor is None else str(style.bgcolor.name)
+
+
+def test_annotation_region_tinted_where_it_lies_beneath_the_markers() -> None:
+    # cells 6..9 x 4..7: characters 1..2 of row 1 (2 x 4 cells per character)
+    hazard = annotation_highlights([Note(6, 4, 9, 7, "hazard")])
+    x, y = world(8, 5)  # col 2, row 1: inside the region
+    lines = compose(Marker(MarkerKind.MAPPER, x, y), highlights=hazard)
+    assert plain(lines) == [BLANK * 4, BLANK * 2 + "M" + BLANK]
+    red = AnnotationStyles().hazard.split()[-1]
+    assert [bg_at(lines[1], c) == red for c in range(4)] == [False, True, True, False]
+    assert not any(bg_at(lines[0], c) == red for c in range(4))
+    assert STYLES.mapper.split()[-1] in style_at(lines[1], 2)  # the robot's own colour, on red
+    # A single cell tints the one character holding it.
+    lines = compose(highlights=annotation_highlights([Note(11, 11, 11, 11, "hazard")]))
+    assert [bg_at(lines[0], c) == red for c in range(4)] == [False, False, False, True]
+
+
+def test_blocked_region_hatched_except_where_a_wall_shows() -> None:
+    grid = np.zeros((16, 16), dtype=np.int8)
+    grid[4, 6] = 100  # a wall dot in character (1, 1)
+    render = render_grid(grid, VP)
+    blocked = annotation_highlights([Note(4, 4, 11, 7, "blocked")])  # the whole bottom row
+    lines = compose_map(render, VP, GEO, (), blocked)
+    assert lines[0].plain == BLANK * 4
+    assert lines[1].plain == f"{HATCH}{render.lines[1][1]}{HATCH}{HATCH}"
+    assert render.lines[1][1] != BLANK  # the wall's braille dot is kept, hatch around it
+    grey = AnnotationStyles().blocked.split()[-1]
+    assert all(bg_at(lines[1], c) == grey for c in range(4))
+    vp = Viewport(8, 8, 8, 4, mode=MapMode.ASCII)
+    lines = compose_map(render_grid(grid, vp), vp, GEO, (), blocked, unicode=False)
+    assert lines[3].plain == "//#/////"  # cells y 4..5: the wall at (6, 4) stays
+    assert lines[2].plain == "/" * 8  # cells y 6..7
+
+
+def test_text_annotation_letters_cut_to_its_width_beneath_markers() -> None:
+    note = annotation_highlights([Note(4, 8, 7, 11, "text", "door   ahead")])  # cols 0..1, row 0
+    lines = compose(highlights=note)
+    assert plain(lines)[0] == "do" + BLANK * 2
+    assert "#ffff5f" in style_at(lines[0], 0)
+    x, y = world(4, 8)  # a POI on the first letter wins the character
+    lines = compose(Marker(MarkerKind.POI, x, y, label="7"), highlights=note)
+    assert plain(lines)[0] == "7o" + BLANK * 2
+    # One character of room: the first letter.
+    lines = compose(highlights=annotation_highlights([Note(4, 4, 4, 4, "text", "gas")]))
+    assert plain(lines)[1][0] == "g"
+    # A heading arrow is drawn over the letters too.
+    x, y = world(10, 8)  # col 3, row 0, heading west: the arrow at col 2
+    wide = annotation_highlights([Note(4, 8, 11, 11, "text", "loading bay")])
+    lines = compose(Marker(MarkerKind.SURVEYOR, x, y, heading=math.pi), highlights=wide)
+    assert plain(lines)[0] == "lo←S"
+
+
+def test_overlapping_annotations_hazard_drawn_over_blocked_over_text() -> None:
+    notes = [
+        Note(4, 4, 11, 7, "hazard"),
+        Note(4, 4, 11, 11, "text", "x"),
+        Note(4, 4, 7, 7, "blocked"),
+    ]
+    lines = compose(highlights=annotation_highlights(notes))
+    st = AnnotationStyles()
+    assert bg_at(lines[1], 0) == st.hazard.split()[-1]  # all three: hazard on top
+    assert bg_at(lines[0], 1) == st.text.split()[-1]  # text only
+    assert [h.style for h in annotation_highlights(notes)] == [st.text, st.blocked, st.hazard]
+    assert annotation_highlights([Note(0, 0, 1, 1, "graffiti")]) == []
+
+
+# -- snapshots: never under a robot -------------------------------------------------------------
+
+
+def test_snapshot_glyph_moves_off_the_robot_that_took_it() -> None:
+    x, y = world(6, 8)  # col 1, row 0
+    shot = Marker(MarkerKind.SNAPSHOT, x, y, key="s1")
+    lines = compose(Marker(MarkerKind.SURVEYOR, x, y), shot)
+    assert plain(lines)[0] == BLANK + "S◘" + BLANK  # east of the robot
+    # Its arrow points east: the glyph goes west; a POI there too: north is off view, south.
+    lines = compose(Marker(MarkerKind.SURVEYOR, x, y, heading=0.0), shot)
+    assert plain(lines)[0] == "◘S→" + BLANK
+    x2, y2 = world(4, 8)
+    lines = compose(
+        Marker(MarkerKind.SURVEYOR, x, y, heading=0.0),
+        Marker(MarkerKind.POI, x2, y2, label="1"),
+        shot,
+    )
+    assert plain(lines) == ["1S→" + BLANK, BLANK + "◘" + BLANK * 2]
+    places = place_snapshots(VP, GEO, [Marker(MarkerKind.SURVEYOR, x, y), shot])
+    assert [(p.col, p.row, p.moved) for p in places] == [(2, 0, True)]
+    # Where it is drawn is where a click finds it; alone, it stays on its point.
+    assert snapshots_at(VP, GEO, [Marker(MarkerKind.SURVEYOR, x, y), shot], 2, 0) == [shot]
+    assert snapshots_at(VP, GEO, [Marker(MarkerKind.SURVEYOR, x, y), shot], 1, 0) == []
+    assert [(p.col, p.row, p.moved) for p in place_snapshots(VP, GEO, [shot])] == [(1, 0, False)]
+
+
+def test_snapshot_glyph_stays_when_every_neighbour_is_taken() -> None:
+    vp = Viewport(8, 8, 3, 3, mode=MapMode.ASCII)  # 1 x 2 cells per character: x 7..9, y 5..10
+    render = render_grid(np.zeros((16, 16), np.int8), vp)
+    people = [
+        Marker(MarkerKind.PERSON, *world(7 + c, 5 + 2 * (2 - r)))
+        for r in range(3)
+        for c in range(3)
+        if (c, r) != (1, 1)
+    ]
+    centre = world(8, 7)
+    shot = Marker(MarkerKind.SNAPSHOT, *centre)
+    robot = Marker(MarkerKind.ROBOT, *centre)
+    lines = compose_map(render, vp, GEO, [*people, robot, shot], unicode=False)
+    assert [t.plain for t in lines] == ["@@@", "@R@", "@@@"]
+
+
+def thumb(width: int, height: int, colour: str = "#ff0000") -> Thumbnail:
+    style = Style.parse(f"{colour} on #0000ff")
+    return Thumbnail(tuple(tuple(style for _ in range(width)) for _ in range(height)))
+
+
+WIDE = Viewport(16, 8, 8, 3)  # braille: cells x 8..23, y 2..13; 8 x 3 characters
+WIDE_RENDER = render_grid(np.zeros((16, 32), np.int8), WIDE)
+
+
+def wide(*markers: Marker, thumbs: dict[str, Thumbnail] | None = None) -> list[str]:
+    return plain(compose_map(WIDE_RENDER, WIDE, GEO, markers, thumbnails=thumbs))
+
+
+def test_thumbnail_drawn_beside_its_snapshot_in_half_blocks() -> None:
+    x, y = world(12, 7)  # col 2, row 1
+    shot = Marker(MarkerKind.SNAPSHOT, x, y, key="s1")
+    assert wide(shot, thumbs={"s1": thumb(3, 2)}) == [
+        BLANK * 8,
+        BLANK * 2 + "◘▀▀▀" + BLANK * 2,
+        BLANK * 3 + "▀▀▀" + BLANK * 2,
+    ]  # to the right, centred on its row (the lower half when the box is even)
+    lines = compose_map(WIDE_RENDER, WIDE, GEO, [shot], thumbnails={"s1": thumb(3, 2)})
+    assert "#ff0000" in style_at(lines[1], 3) and "#0000ff" in style_at(lines[1], 3)
+    # No thumbnail given for it (zoomed out, or not decoded yet): the glyph.
+    assert wide(shot, thumbs={"other": thumb(3, 2)})[1] == BLANK * 2 + "◘" + BLANK * 5
+
+
+def test_thumbnail_never_under_a_robot_nor_over_one() -> None:
+    x, y = world(12, 7)  # col 2, row 1
+    shot = Marker(MarkerKind.SNAPSHOT, x, y, key="s1")
+    robot = Marker(MarkerKind.MAPPER, x, y, heading=0.0)  # took it, looking east
+    rows = wide(robot, shot, thumbs={"s1": thumb(2, 1)})
+    assert rows[1] == "▀▀M→" + BLANK * 4  # its arrow takes the right: the image goes left
+    # Right and left taken (a POI label on the left): above.
+    x2, y2 = world(8, 7)
+    poi = Marker(MarkerKind.POI, x2, y2, label="12")
+    rows = wide(robot, poi, shot, thumbs={"s1": thumb(2, 1)})
+    assert rows[:2] == [BLANK * 2 + "▀▀" + BLANK * 4, "12M→" + BLANK * 4]
+    # At the right edge: the left.
+    x3, y3 = world(23, 7)
+    rows = wide(Marker(MarkerKind.SNAPSHOT, x3, y3, key="s1"), thumbs={"s1": thumb(3, 1)})
+    assert rows[1] == BLANK * 4 + "▀▀▀◘"
+    places = place_snapshots(WIDE, GEO, [robot, shot], {"s1": thumb(2, 1)})
+    assert [(p.box_col, p.box_row, p.col, p.row) for p in places] == [(0, 1, 2, 1)]
+    assert snapshots_at(WIDE, GEO, [robot, shot], 1, 1, {"s1": thumb(2, 1)}) == [shot]
+    assert snapshots_at(WIDE, GEO, [robot, shot], 5, 1, {"s1": thumb(2, 1)}) == []
+
+
+def test_thumbnails_prefer_not_to_cover_each_other() -> None:
+    a = Marker(MarkerKind.SNAPSHOT, *world(12, 7), key="a")  # col 2, row 1
+    b = Marker(MarkerKind.SNAPSHOT, *world(14, 7), key="b")  # col 3, row 1
+    rows = wide(a, b, thumbs={"a": thumb(1, 1, "#ff0000"), "b": thumb(1, 1, "#00ff00")})
+    assert rows[1] == BLANK + "▀◘◘▀" + BLANK * 3  # a's right is b's glyph: a's image goes left

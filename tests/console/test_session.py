@@ -231,7 +231,8 @@ async def test_object_stored_from_a_snapshot_reaches_the_analyst_and_edits_come_
 ) -> None:
     shot = SnapshotStore(team.commander_node).store(
         jpeg_image(), x=5.0, y=6.0, heading=0.0, robot="surveyor-abc123"
-    )
+    )  # written beside the session (as a robot would): its read model learns it from the watch
+    await eventually(lambda: team.commander.snapshots(), what="the snapshot in the read model")
     (view,) = team.commander.snapshots()
     assert view.snapshot_id == shot.snapshot_id and view.thumbnail.startswith(b"\xff\xd8")
     assert team.commander.snapshot_jpeg(shot.snapshot_id) == shot.jpeg

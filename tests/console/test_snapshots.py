@@ -1,6 +1,8 @@
 """Snapshot tests (pytest-textual-snapshot) of each role's main screen, the snapshot viewer,
-the object editor and the conflict view, at 80x24 and 120x40. The data is deterministic: fake
-stores with fixed node ids and a pinned clock (tests/console/fakes.py). Regenerate with
+the object editor and the conflict view, at 80x24 and 120x40; at 80x24 also the commander's
+other lists (snapshots, stored objects) and the help screen. The data is deterministic: fake
+stores with fixed node ids and a pinned clock (tests/console/fakes.py): a team of six (this
+console and five others), one of them with an alert raised and its reason. Regenerate with
 ``pytest tests/console/test_snapshots.py --snapshot-update`` after a deliberate change."""
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ def app_for(role: str, *, with_object: bool = False, conflict: bool = False) -> 
             reason = "POI stairs: goal (9.5, 6.0) is in unexplored space"
             session.world.ack(command.id, "refused", reason=reason, robot=ids["surveyor"])
     if with_object or conflict:
-        commander = FakeStore("cmdr-0001", "commander", "commander")
+        # (for the commander's own console: a second commander, not a second "commander")
+        name = "commander 2" if role == "commander" else "commander"
+        commander = FakeStore("cmdr-0001", name, "commander")
         team_content(commander)
         cs = ConsoleSession(commander, None, role="commander")
         with fixed_clock():
@@ -71,6 +75,17 @@ def keys(*pressed: str) -> Any:
 @pytest.mark.parametrize("role", ["commander", "operator", "analyst"])
 def test_role_main_screen(snap_compare: Any, role: str, size: tuple[int, int]) -> None:
     assert snap_compare(app_for(role, with_object=True), terminal_size=size, run_before=keys())
+
+
+@pytest.mark.parametrize("tab", ["2", "3"], ids=["snapshots", "objects"])
+def test_commander_lists_at_80x24(snap_compare: Any, tab: str) -> None:
+    app = app_for("commander", with_object=True)
+    assert snap_compare(app, terminal_size=(80, 24), run_before=keys(tab))
+
+
+def test_help_at_80x24(snap_compare: Any) -> None:
+    app = app_for("operator", with_object=True)
+    assert snap_compare(app, terminal_size=(80, 24), run_before=keys("question_mark"))
 
 
 @pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")

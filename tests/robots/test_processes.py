@@ -1,7 +1,9 @@
 """The robots as separate processes (`python -m wm_robots`), with a headless node in the test on
 127.0.0.1: the mapper explores, its map reaches the surveyor and the test's node, the test
 designates a POI near the surveyor and sends it there, the surveyor drives there (ack done,
-arrived) and its snapshot arrives on the test's node. Both robots stop cleanly on SIGTERM."""
+arrived) and its snapshot arrives on the test's node. Both robots stop cleanly on SIGTERM.
+Started again on their data directories, the surveyor resumes at the POI and the mapper its
+pose and its map (the team's keeps every known cell); `--spawn` starts at the spawn pose."""
 
 from __future__ import annotations
 
@@ -18,8 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.aio.conftest import MakeNode, Net
-from wmds.services.grid import GridSubscriber
+from tests.aio.conftest import MakeNode, Net, node_config
+from wmds.aio import Node
+from wmds.services.grid import GridSubscriber, OccupancyGrid, tiles_where
 from wmds.services.snapshots import SnapshotStore
 from wmds.services.world import WorldModel
 
@@ -167,7 +170,103 @@ async def test_map_poi_navigation_and_snapshot_across_processes(
             code, err = await stop_cleanly(proc, data[kind])
             assert code == 0, err
             assert "Traceback" not in err, err
+        stopped = world.location(ids["surveyor"])
+        assert stopped is not None
+
+    # started again, the surveyor resumes at the POI and localises there in the map it holds
+    surveyor = await spawn("surveyor", "surveyor", data["surveyor"], net, "--seed", "2")
+    async with robots(surveyor):
+        line = await up_line(surveyor, data["surveyor"])
+        assert f"resumed at its stored pose ({stopped.x:.2f}, {stopped.y:.2f}" in line, line
+        await wait_for(  # a robot writes its location once localised
+            lambda: (loc := world.location(ids["surveyor"])) and loc.stamp_ms > stopped.stamp_ms,
+            15,
+            "the restarted surveyor to localise",
+        )
+        here = world.location(ids["surveyor"])
+        assert here is not None and math.dist((here.x, here.y), POI) < 0.4
+        code, err = await stop_cleanly(surveyor, data["surveyor"])
+        assert code == 0 and "Traceback" not in err, err
     assert time.monotonic() - began < 90
+
+
+def known_world_cells(grid: OccupancyGrid) -> set[tuple[int, int]]:
+    """A grid's known cells as indices of the cell lattice shared by every layout of the map."""
+    meta = grid.meta
+    # floor, not round: the mapper's origins lie half a cell off the lattice
+    ox = math.floor(meta.origin_x / meta.resolution + 1e-6)
+    oy = math.floor(meta.origin_y / meta.resolution + 1e-6)
+    return {(int(gx) + ox, int(gy) + oy) for gy, gx in np.argwhere(grid.data >= 0)}
+
+
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+async def test_a_restarted_mapper_resumes_its_pose_and_its_map(
+    tmp_path: Path, net: Net, make_node: MakeNode
+) -> None:
+    """The mapper stopped and started again on its data directory (as `make demo` does):
+    it says it resumed at the pose it stopped at, and the team's map keeps every cell it
+    knew (the tile count does not drop) and grows."""
+    node = await make_node("headless", role="operator")
+    world = WorldModel(node)
+    data = tmp_path / "robots" / "mapper"
+    mapper = await spawn("mapper", "mapper", data, net, "--explore")
+    async with robots(mapper), GridSubscriber(node) as sub:
+        line = await up_line(mapper, data)
+        assert line.endswith("at its spawn pose (1.50, 9.50, 0.00)"), line
+        mapper_id = line.split()[3]
+        await wait_for(
+            lambda: sub.grid is not None and int(np.count_nonzero(sub.grid.data >= 0)) > 8000,
+            20,
+            "the map on the headless node",
+        )
+        code, err = await stop_cleanly(mapper, data)
+        assert code == 0 and "Traceback" not in err, err
+    before = world.location(mapper_id)  # written once more as it stopped
+    assert before is not None
+    async with GridSubscriber(node) as sub:  # what the team holds now
+        assert sub.grid is not None
+        known, tiles = (
+            known_world_cells(sub.grid),
+            len(tiles_where(sub.grid.meta, sub.grid.data >= 0)),
+        )
+
+    mapper = await spawn("mapper", "mapper", data, net, "--explore")
+    async with robots(mapper), GridSubscriber(node) as sub:
+        line = await up_line(mapper, data)
+        assert f"resumed at its stored pose ({before.x:.2f}, {before.y:.2f}," in line, (
+            line,
+            before,
+        )
+
+        def grown() -> bool:
+            grid = sub.grid
+            return grid is not None and known < known_world_cells(grid)
+
+        await wait_for(grown, 20, "the restarted mapper's map to grow from the team's")
+        assert sub.grid is not None
+        assert len(tiles_where(sub.grid.meta, sub.grid.data >= 0)) >= tiles
+        now = world.location(mapper_id)
+        assert now is not None and math.dist((now.x, now.y), (before.x, before.y)) < 1.5
+        code, err = await stop_cleanly(mapper, data)
+        assert code == 0 and "Traceback" not in err, err
+
+
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+async def test_spawn_starts_at_the_spawn_pose_whatever_is_stored(tmp_path: Path, net: Net) -> None:
+    data = tmp_path / "surveyor"
+    async with Node(node_config(net, data, "surveyor", role="robot")) as node:
+        WorldModel(node).set_location(3.5, 9.8, 1.0)  # as if it had stopped there
+    runs = [
+        ((), "resumed at its stored pose (3.50, 9.80, 1.00)"),
+        (("--spawn",), "at its spawn pose (not resuming its stored one)"),
+    ]
+    for extra, says in runs:
+        proc = await spawn("surveyor", "surveyor", data, net, *extra)
+        async with robots(proc):
+            line = await up_line(proc, data)
+            assert line.endswith(says), line
+            code, err = await stop_cleanly(proc, data)
+            assert code == 0 and "Traceback" not in err, err
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:

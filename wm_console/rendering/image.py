@@ -32,6 +32,7 @@ __all__ = [
     "HALF_BLOCK",
     "ascii_lines",
     "fit_size",
+    "half_block_cells",
     "half_block_lines",
     "half_block_segments",
     "prepare",
@@ -184,6 +185,28 @@ def half_block_segments(
         [Segment(HALF_BLOCK * (r.end - r.start), _style(r.upper, r.lower, cache)) for r in row]
         for row in runs
     ]
+
+
+def half_block_cells(
+    image: Image.Image,
+    width: int,
+    height: int,
+    *,
+    upscale: bool = True,
+    resample: Image.Resampling = Image.Resampling.BOX,
+    background: RGB = (0, 0, 0),
+) -> tuple[tuple[Style, ...], ...]:
+    """Like `half_block_lines`, as the style of each ``▀`` (one tuple per line): for drawing
+    the image over something else, one character at a time (a map's thumbnails). Shrinking
+    averages boxes of pixels by default."""
+    _, runs = _half_block_runs(image, width, height, upscale, resample, background)
+    cache: dict[tuple[int, int], Style] = {}
+    return tuple(
+        tuple(
+            style for r in row for style in (_style(r.upper, r.lower, cache),) * (r.end - r.start)
+        )
+        for row in runs
+    )
 
 
 def ascii_lines(

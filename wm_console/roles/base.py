@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from functools import partial
 from typing import Any, ClassVar, TypeVar
 
@@ -36,8 +35,10 @@ from textual.binding import Binding, BindingType
 from textual.command import DiscoveryHit, Hit, Hits, Provider
 from textual.containers import Horizontal
 from textual.widget import Widget
-from textual.widgets import Footer, Static
+from textual.widgets import Static
 
+from wm_console.leaks import release_render_caches
+from wm_console.rendering.annotations import annotation_highlights
 from wm_console.rendering.overlay import Marker, MarkerKind
 from wm_console.screens.common import ConsoleScreen
 from wm_console.screens.help import HelpScreen
@@ -57,7 +58,10 @@ from wm_console.services import (
     RobotsChanged,
     SnapshotsChanged,
 )
+from wm_console.services.actions import ACTIONS, Action
+from wm_console.services.models import ConsoleRole
 from wm_console.widgets.events import WorldChanged
+from wm_console.widgets.footer import ConsoleFooter
 from wm_console.widgets.indicator import OperationIndicator
 from wm_console.widgets.mapview import MapView
 from wm_console.widgets.status import StatusLine
@@ -76,28 +80,21 @@ PERSON_KINDS = {
 ROBOT_KINDS = {"mapper": MarkerKind.MAPPER, "surveyor": MarkerKind.SURVEYOR}
 
 
-@dataclass(frozen=True, slots=True)
-class RoleAction:
-    """One action of the role, for the help screen and the command palette."""
-
-    action: str  # the screen's action name (``action_<name>``)
-    title: str
-    key: str
-    help: str
-
-
-COMMON_ACTIONS: tuple[RoleAction, ...] = (
-    RoleAction("update_position", "Update Position", "u", "pick your position on the map"),
-    RoleAction("start_alert", "Start Alert", "r", "raise an alert, with a reason"),
-    RoleAction("clear_alert", "Clear own alert", "R", "clear your alert"),
-    RoleAction("help", "Help", "?", "every key of this screen"),
-)
+def role_bindings(role: ConsoleRole) -> list[BindingType]:
+    """The key bindings of `role`'s screen, made from the action registry
+    (`wm_console.services.actions`), in its order (the footer's): every one a priority
+    binding (see above)."""
+    return [
+        Binding(a.keys, a.action, a.footer or a.title, show=bool(a.footer), priority=True)
+        for a in ACTIONS
+        if role in a.roles_allowed()
+    ]
 
 
 class RoleCommands(Provider):
     """The command palette: every action of the role's screen."""
 
-    def _actions(self) -> list[tuple[str, RoleAction, Callable[[], Any]]]:
+    def _actions(self) -> list[tuple[str, Action, Callable[[], Any]]]:
         screen = self.screen
         if not isinstance(screen, RoleScreen):
             return []
@@ -119,17 +116,15 @@ class RoleCommands(Provider):
 
 
 class RoleScreen(ConsoleScreen[None]):
-    """The main screen of one role; subclasses add panels, bindings and `ACTIONS`."""
+    """The main screen of one role; subclasses add panels and set `ROLE`, with
+    ``BINDINGS = role_bindings(ROLE)`` and ``ACTIONS = actions_for(ROLE)``."""
 
     COMMANDS: ClassVar[set[Any]] = {RoleCommands}
     ROLE_TITLE = "Console"
-    ACTIONS: ClassVar[tuple[RoleAction, ...]] = ()
-    # Every key of a role screen (its widgets' too) is a priority binding: see above.
+    ACTIONS: ClassVar[tuple[Action, ...]] = ()  # help and palette order
+    # Every key of a role screen (its widgets' too) is a priority binding: see above. These
+    # are the keys of every screen that are not actions of the registry.
     BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("u", "update_position", "Position", show=False, priority=True),  # see ? help
-        Binding("r", "start_alert", "Alert", priority=True),
-        Binding("R", "clear_alert", "Clear alert", show=False, priority=True),
-        Binding("question_mark,f1", "help", "Help", priority=True),
         Binding("escape", "cancel", "Cancel", show=False, priority=True),
         Binding("enter", "choose", "Choose", show=False, priority=True),
         Binding("tab", "app.focus_next", "Next panel", show=False, priority=True),
@@ -153,7 +148,7 @@ class RoleScreen(ConsoleScreen[None]):
             yield Static(id="identity")
         yield from self.compose_body()
         yield StatusLine(id="status")
-        yield Footer()
+        yield ConsoleFooter()
 
     def compose_body(self) -> ComposeResult:
         yield MapView(id="map")
@@ -165,6 +160,9 @@ class RoleScreen(ConsoleScreen[None]):
             self.say(self.ready_text(), about="ready")
         except WmdsError as exc:
             self.store_trouble(exc)
+
+    def on_screen_resume(self) -> None:
+        release_render_caches()  # a dialog above closed: nothing of it may stay (wm_console.leaks)
 
     def ready_text(self) -> str:
         return "Ready. ? help, ctrl+p every action."
@@ -206,8 +204,8 @@ class RoleScreen(ConsoleScreen[None]):
         """What the status line's message is about ("" when untagged)."""
         return next((s.about for s in self.query(StatusLine)), "")
 
-    def role_actions(self) -> list[RoleAction]:
-        return [*self.ACTIONS, *COMMON_ACTIONS]
+    def role_actions(self) -> list[Action]:
+        return list(self.ACTIONS)
 
     def focus_now(self, widget: Widget) -> None:
         """Focus `widget` before the next key is read (`Widget.focus` waits its turn in the
@@ -423,8 +421,10 @@ class RoleScreen(ConsoleScreen[None]):
 
     def refresh_markers(self) -> None:
         markers = list(self.markers())
+        annotations = annotation_highlights(self.session.annotations())  # beneath the markers
+        thumbnails = {shot.snapshot_id: shot.thumbnail for shot in self.session.snapshots()}
         for view in self.query(MapView):
-            view.set_markers(markers)
+            view.set_markers(markers, annotations, thumbnails)
 
     def markers(self) -> Iterable[Marker]:
         session = self.session

@@ -1,11 +1,20 @@
-"""`CommanderScreen` (``--role commander``): the map with tabs of POIs, snapshots and stored
-objects beside it, and the nodes.
+"""`CommanderScreen` (``--role commander``): the map with tabs of POIs, snapshots, stored
+objects and annotations beside it, and the nodes.
 
 ``a`` Assume Command (needed for the rest), ``o`` / ``x`` Start / Stop Operation, ``p``
-designate a POI (pick on the map, then a label), Delete removes the POI selected in the list,
+designate a POI (pick on the map, then a label), ``n`` annotate the map (`AnnotationActions`),
+Delete removes the POI (or, on the annotations tab, the annotation) selected in the list,
 ``v`` (or Enter on a snapshot, or on its thumbnail on the map) opens a snapshot, ``m`` marks the
 selected snapshot as an object of interest (notes, hazard, Store), ``C`` clears all alerts,
-``1``/``2``/``3`` show the POIs, snapshots, stored objects (Enter opens one).
+``1``/``2``/``3``/``4`` show the POIs, snapshots, stored objects (Enter opens one), annotations.
+
+`AnnotationActions` (the analyst's too): ``n`` starts a pick on the map; Enter fixes a first
+corner, and the region from it to the cursor is drawn while the cursor moves; Enter again
+fixes the opposite corner (on the same cell: that one cell is annotated), and the label and
+text dialog opens at once; Esc cancels at either step. The region is the grid cells under the
+characters from corner to corner, as drawn. Delete (on the annotations list) removes the
+selected annotation as shown (each concurrent version has its row; removing one removes
+them all, as they were shown), without a confirmation, like a POI's removal.
 
 Every screen opened here opens at once: what it needs to read first is a lookup in what this
 screen shows (the lists), the image is read and decoded once the viewer or editor is shown.
@@ -17,18 +26,20 @@ from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 from textual.app import ComposeResult
-from textual.binding import Binding, BindingType
+from textual.binding import BindingType
 from textual.containers import Horizontal, Vertical
 from textual.widgets import TabbedContent, TabPane
 
-from wm_console.rendering.grid import cell_to_char
-from wm_console.rendering.overlay import MarkerKind, markers_at
-from wm_console.roles.base import RoleAction, RoleScreen
+from wm_console.rendering.grid import cell_to_char, cell_to_world
+from wm_console.rendering.overlay import MarkerKind
+from wm_console.roles.base import RoleScreen, role_bindings
+from wm_console.screens.annotations import AnnotationDialog, AnnotationInput
 from wm_console.screens.objects import ConflictView, ObjectEdit, ObjectEditor
 from wm_console.screens.prompts import PoiLabelDialog
 from wm_console.screens.snapshot import SnapshotViewer
 from wm_console.services import (
     ActionError,
+    AnnotationsChanged,
     Notice,
     ObjectInConflict,
     ObjectsChanged,
@@ -36,8 +47,16 @@ from wm_console.services import (
     SnapshotsChanged,
     StoredObject,
 )
+from wm_console.services.actions import Action, actions_for
 from wm_console.widgets.mapview import MapView
-from wm_console.widgets.tables import ModelTable, NodeList, ObjectsTable, PoiList, SnapshotList
+from wm_console.widgets.tables import (
+    AnnotationList,
+    ModelTable,
+    NodeList,
+    ObjectsTable,
+    PoiList,
+    SnapshotList,
+)
 from wmds.core.errors import WmdsError
 
 
@@ -138,51 +157,146 @@ class ObjectActions:
         self.app.notify(message, severity="warning")
 
 
-class CommanderScreen(ObjectActions, RoleScreen):
+ANNOTATE_PROMPTS: dict[str, str] = {
+    "annotate": "Annotate: move the cursor to a corner, Enter",
+    "annotate_corner": "Annotate: to the opposite corner, Enter (Enter here: one cell)",
+}
+ANNOTATING = frozenset(ANNOTATE_PROMPTS)
+
+
+class AnnotationActions:
+    """Annotating the map (commander and analyst): the two-corner pick, the dialog, the list
+    and removal (see the module's text)."""
+
+    session: Any
+    app: Any
+    act: Any  # RoleScreen.act
+    query_one: Any  # Screen.query_one
+    notify: Any  # Screen.notify
+    say: Any  # RoleScreen.say
+    picking: str | None
+    picks: int
+    map_view: Any  # RoleScreen.map_view
+    answered_late: Any  # RoleScreen.answered_late
+    refresh_markers: Any  # RoleScreen.refresh_markers
+    action_tab: Any  # the role's tab switch: "annotations" shows the list
+    ANNOTATIONS_TAB = "annotations"
+    _first_corner: tuple[int, int] | None = None
+
+    def action_annotate(self) -> None:
+        if not self.session.allowed("annotate"):
+            self.act(lambda: self.session.annotate(0, 0, label="hazard"))  # says why
+            return
+        self.start_pick("annotate")
+
+    def start_pick(self, purpose: str) -> None:
+        if purpose != "annotate_corner":  # a new pick: no corner held
+            self.map_view.set_anchor(None)
+        super().start_pick(purpose)  # type: ignore[misc]
+
+    def map_point_chosen(self, view: MapView, x: float, y: float, gx: int, gy: int) -> None:
+        if self.picking == "annotate":
+            self._first_corner = (gx, gy)
+            view.set_anchor(view.cursor_block())
+            self.start_pick("annotate_corner")
+            return
+        if self.picking != "annotate_corner":
+            super().map_point_chosen(view, x, y, gx, gy)  # type: ignore[misc]
+            return
+        self.picking = None
+        region = view.picking_region()
+        view.set_anchor(None)
+        if self._first_corner == (gx, gy) or region is None:
+            self.open_annotation_dialog(view, (gx, gy, gx, gy))
+        else:
+            self.open_annotation_dialog(view, region)
+
+    def open_annotation_dialog(self, view: MapView, cells: tuple[int, int, int, int]) -> None:
+        x0, y0, x1, y1 = cells
+        pick = self.picks
+        if (x0, y0) == (x1, y1):
+            where = f"cell ({x0}, {y0})"
+        else:
+            w, h = x1 - x0 + 1, y1 - y0 + 1
+            res = view.grid.resolution
+            where = f"region {x0}..{x1} x {y0}..{y1} ({w * res:.1f} m x {h * res:.1f} m)"
+        self.say(f"Annotate {where}: ↑↓ label, text, Enter", about="dialog")
+
+        def given(answer: AnnotationInput | None) -> None:
+            if answer is None:
+                if not self.answered_late(pick):
+                    self.say("nothing annotated (Esc)")
+                return
+            made = self.act(
+                lambda: self.session.annotate(x0, y0, x1, y1, label=answer.label, text=answer.text),
+                lambda a: (
+                    f"annotated {a.cells_text} as {a.label}" + (f": {a.text}" if a.text else "")
+                ),
+            )
+            if made is not None:
+                self.refresh_annotations()
+                self.refresh_markers()
+
+        self.app.push_screen(AnnotationDialog(where), given)
+
+    def action_cancel(self) -> None:
+        if self.picking in ANNOTATING:
+            self.map_view.set_anchor(None)
+        super().action_cancel()  # type: ignore[misc]
+
+    def refresh_annotations(self) -> None:
+        self.query_one(AnnotationList).show(self.session.annotations())
+
+    def annotations_shown(self) -> bool:
+        """The annotations list is the tab shown."""
+        return self.query_one(TabbedContent).active == self.ANNOTATIONS_TAB
+
+    def action_remove_annotation(self) -> None:
+        if not self.annotations_shown():
+            self.action_tab(self.ANNOTATIONS_TAB)
+            self.say("the annotations: select one, Delete removes it")
+            return
+        shown = self.query_one(AnnotationList).selected_annotation
+        if shown is None:
+            self.notify("no annotation to remove (n annotates the map)", severity="warning")
+            return
+        versions = f" (its {shown.versions} versions)" if shown.conflict else ""
+        self.act(
+            lambda: self.session.remove_annotation(shown.annotation_id, shown.context),
+            f"annotation removed: {shown.label} at {shown.cells_text}{versions}",
+        )  # the versions shown: one written since stays
+        self.refresh_annotations()
+        self.refresh_markers()
+
+    def go_to_annotation(self, key: str) -> None:
+        """Enter on the list: the map's cursor on the annotation's middle cell."""
+        shown = self.query_one(AnnotationList).shown.get(key)
+        if shown is None:
+            return
+        view = self.map_view
+        x, y = cell_to_world(view.grid, (shown.x0 + shown.x1) / 2, (shown.y0 + shown.y1) / 2)
+        view.move_cursor_to(x, y)
+
+
+class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
     ROLE_TITLE = "Commander"
-    ACTIONS: ClassVar[tuple[RoleAction, ...]] = (
-        RoleAction("assume_command", "Assume Command", "a", "enable the commander's actions"),
-        RoleAction("release_command", "Release command", "A", "let another commander take it"),
-        RoleAction("start_operation", "Start Operation", "o", "every indicator turns green"),
-        RoleAction("stop_operation", "Stop Operation", "x", "every indicator turns red"),
-        RoleAction("designate_poi", "Designate POI", "p", "pick a point on the map, label it"),
-        RoleAction("remove_poi", "Remove POI", "Delete", "remove the POI selected in the list"),
-        RoleAction("open_snapshot", "Open snapshot", "v", "view the selected snapshot"),
-        RoleAction("mark_object", "Mark object of interest", "m", "store the selected snapshot"),
-        RoleAction("clear_all_alerts", "Clear all alerts", "C", "clear every active alert"),
-        RoleAction("tab('pois')", "POIs list", "1", "show the POIs"),
-        RoleAction("tab('snapshots')", "Snapshots list", "2", "show the snapshots"),
-        RoleAction("tab('objects')", "Stored objects", "3", "show the stored objects"),
-        RoleAction("resolve", "Resolve conflict", "c", "the selected object's versions"),
-    )
-    BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("a", "assume_command", "Assume", priority=True),
-        Binding("A", "release_command", "Release cmd", show=False, priority=True),
-        Binding("o", "start_operation", "Start op", priority=True),
-        Binding("x", "stop_operation", "Stop op", priority=True),
-        Binding("p", "designate_poi", "POI", priority=True),
-        Binding("delete", "remove_poi", "Remove POI", show=False, priority=True),
-        Binding("v", "open_snapshot", "View snap", show=False, priority=True),  # dialogs:
-        Binding("m", "mark_object", "Mark OOI", show=False, priority=True),  # see RoleScreen
-        Binding("C", "clear_all_alerts", "Clear alerts", show=False, priority=True),
-        Binding("c", "resolve", "Conflict", show=False, priority=True),
-        Binding("1", "tab('pois')", "POIs", show=False, priority=True),
-        Binding("2", "tab('snapshots')", "Snaps", show=False, priority=True),
-        Binding("3", "tab('objects')", "Objects", show=False, priority=True),
-    ]
+    ACTIONS: ClassVar[tuple[Action, ...]] = tuple(actions_for("commander"))
+    BINDINGS: ClassVar[list[BindingType]] = role_bindings("commander")  # dialogs: see RoleScreen
+    PICK_PROMPTS: ClassVar[dict[str, str]] = {**RoleScreen.PICK_PROMPTS, **ANNOTATE_PROMPTS}
 
     def compose_body(self) -> ComposeResult:
         with Horizontal(id="body"):
             yield MapView(id="map")
-            with Vertical(id="side"):
-                with TabbedContent(id="tabs", initial="pois"):
-                    with TabPane("1 POIs", id="pois"):
-                        yield PoiList(id="poi-list")
-                    with TabPane("2 Snaps", id="snapshots"):
-                        yield SnapshotList(id="snapshot-list")
-                    with TabPane("3 Objects", id="objects"):
-                        yield ObjectsTable(id="objects-table")
-                yield NodeList(id="nodes")
+            with Vertical(id="side"), TabbedContent(id="tabs", initial="pois"):
+                with TabPane("1 POIs", id="pois"):
+                    yield PoiList(id="poi-list")
+                with TabPane("2 Snaps", id="snapshots"):
+                    yield SnapshotList(id="snapshot-list")
+                with TabPane("3 Objects", id="objects"):
+                    yield ObjectsTable(id="objects-table")
+                with TabPane("4 Annot.", id="annotations"):
+                    yield AnnotationList(id="annotation-list")
+        yield NodeList(id="nodes")  # beneath both: the screen's width
 
     def on_mount(self) -> None:
         super().on_mount()
@@ -201,6 +315,8 @@ class CommanderScreen(ObjectActions, RoleScreen):
             self.refresh_pois()
         elif isinstance(notice, SnapshotsChanged):
             self.refresh_snapshots()
+        elif isinstance(notice, AnnotationsChanged):
+            self.refresh_annotations()
         elif isinstance(notice, ObjectsChanged):
             self.refresh_objects()
             self.refresh_snapshots()
@@ -214,6 +330,7 @@ class CommanderScreen(ObjectActions, RoleScreen):
         self.refresh_pois()
         self.refresh_snapshots()
         self.refresh_objects()
+        self.refresh_annotations()
 
     def refresh_pois(self) -> None:
         self.query_one(PoiList).show(self.session.pois())
@@ -229,7 +346,10 @@ class CommanderScreen(ObjectActions, RoleScreen):
 
     def action_tab(self, tab: str) -> None:
         self.query_one(TabbedContent).active = tab
-        table = {"pois": PoiList, "snapshots": SnapshotList, "objects": ObjectsTable}[tab]
+        table = {
+            "pois": PoiList, "snapshots": SnapshotList, "objects": ObjectsTable,
+            "annotations": AnnotationList,
+        }[tab]  # fmt: skip
         self.focus_now(self.query_one(table))
 
     def action_assume_command(self) -> None:
@@ -285,6 +405,13 @@ class CommanderScreen(ObjectActions, RoleScreen):
 
         self.app.push_screen(PoiLabelDialog(f"at ({x:.1f}, {y:.1f})"), label_given)
 
+    def action_remove_selected(self) -> None:
+        """Delete: the annotation selected when the annotations are shown, else the POI."""
+        if self.annotations_shown():
+            self.action_remove_annotation()
+        else:
+            self.action_remove_poi()
+
     def action_remove_poi(self) -> None:
         poi_id = self.query_one(PoiList).selected
         if poi_id is None:
@@ -322,13 +449,15 @@ class CommanderScreen(ObjectActions, RoleScreen):
             poi = table.shown.get(key)
             if poi is not None:
                 self.map_view.move_cursor_to(poi.x, poi.y)
+        elif isinstance(table, AnnotationList):
+            self.go_to_annotation(key)
 
     def opened_on_map(self, view: MapView, gx: int, gy: int) -> None:
         vp = view.viewport()
         at = cell_to_char(vp, gx, gy)
         if at is None:
             return
-        for marker in markers_at(vp, view.grid, view.markers, *at):
+        for marker in view.markers_under(*at):
             if marker.kind is MarkerKind.SNAPSHOT:
                 self.open_snapshot(marker.key)
                 return

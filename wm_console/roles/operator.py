@@ -20,11 +20,11 @@ import math
 from typing import ClassVar
 
 from textual.app import ComposeResult
-from textual.binding import Binding, BindingType
+from textual.binding import BindingType
 from textual.containers import Horizontal, Vertical
 from textual.timer import Timer
 
-from wm_console.roles.base import RoleAction, RoleScreen
+from wm_console.roles.base import RoleScreen, role_bindings
 from wm_console.screens.prompts import HeadingDialog
 from wm_console.services import (
     CommandView,
@@ -34,6 +34,7 @@ from wm_console.services import (
     PositionsChanged,
     RobotView,
 )
+from wm_console.services.actions import Action, actions_for
 from wm_console.widgets.mapview import MapView
 from wm_console.widgets.robot import RobotPanel, ack_sentence, command_title
 from wm_console.widgets.tables import ModelTable, NodeList, PoiList
@@ -47,28 +48,8 @@ ANGULAR_MAX = 1.5
 
 class OperatorScreen(RoleScreen):
     ROLE_TITLE = "Operator"
-    ACTIONS: ClassVar[tuple[RoleAction, ...]] = (
-        RoleAction("goto_poi", "Go to POI", "g", "send the robot to the POI selected in the list"),
-        RoleAction("snapshot", "Take snapshot", "n", "command the robot to take a snapshot"),
-        RoleAction("explore", "Explore", "e", "the mapper explores until driven or stopped"),
-        RoleAction("initial_pose", "Initial pose", "i", "enter the robot's pose on the map"),
-        RoleAction("drive('forward')", "Teleop: faster", "w / ctrl+up", "more forward speed"),
-        RoleAction("drive('back')", "Teleop: slower", "s / ctrl+down", "less speed, then back"),
-        RoleAction("drive('left')", "Teleop: turn left", "a / ctrl+left", "turn left more"),
-        RoleAction("drive('right')", "Teleop: turn right", "d / ctrl+right", "turn right more"),
-        RoleAction("stop_robot", "Stop robot", "space", "zero velocity and a stop command"),
-    )
-    BINDINGS: ClassVar[list[BindingType]] = [
-        Binding("w,ctrl+up", "drive('forward')", "Fwd", show=False, priority=True),
-        Binding("s,ctrl+down", "drive('back')", "Back", show=False, priority=True),
-        Binding("a,ctrl+left", "drive('left')", "Left", show=False, priority=True),
-        Binding("d,ctrl+right", "drive('right')", "Right", show=False, priority=True),
-        Binding("space", "stop_robot", "Stop", priority=True),
-        Binding("g", "goto_poi", "Go POI", priority=True),
-        Binding("e", "explore", "Explore", priority=True),
-        Binding("n", "snapshot", "Snap", priority=True),
-        Binding("i", "initial_pose", "Init pose", show=False, priority=True),
-    ]
+    ACTIONS: ClassVar[tuple[Action, ...]] = tuple(actions_for("operator"))
+    BINDINGS: ClassVar[list[BindingType]] = role_bindings("operator")
 
     def __init__(self, session: ConsoleSession) -> None:
         super().__init__(session)
@@ -84,7 +65,7 @@ class OperatorScreen(RoleScreen):
             with Vertical(id="side"):
                 yield RobotPanel(self.session.robot or "no robot", id="robot")
                 yield PoiList(id="pois")
-                yield NodeList(id="nodes")
+        yield NodeList(id="nodes")  # beneath both: the screen's width
 
     def on_mount(self) -> None:
         super().on_mount()

@@ -41,8 +41,16 @@ class IndicatorMixin:
             self.refresh_indicator()
 
 
+# The screens' size classes, for app.tcss: its rules for a small terminal (80x24).
+WIDTHS: list[tuple[int, str]] = [(0, "-narrow"), (110, "-wide")]
+HEIGHTS: list[tuple[int, str]] = [(0, "-short"), (32, "-tall")]
+
+
 class ConsoleScreen(IndicatorMixin, Screen[R]):
-    """A full screen with the operation indicator."""
+    """A full screen with the operation indicator (and the size classes)."""
+
+    HORIZONTAL_BREAKPOINTS: ClassVar[list[tuple[int, str]] | None] = WIDTHS
+    VERTICAL_BREAKPOINTS: ClassVar[list[tuple[int, str]] | None] = HEIGHTS
 
     def on_mount(self) -> None:
         self.refresh_indicator()

@@ -15,11 +15,11 @@ from typing import Any
 
 from PIL import Image
 from rich.text import Text
-from textual import on
+from textual import events, on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical, VerticalScroll
-from textual.widgets import Button, Checkbox, Footer, Input, Label, Static, TextArea
+from textual.widgets import Button, Checkbox, Input, Label, Static, TextArea
 
 from wm_console.screens.common import (
     ConsoleScreen,
@@ -30,9 +30,12 @@ from wm_console.screens.common import (
 )
 from wm_console.services import ObjectsChanged, SnapshotView, StoredObject
 from wm_console.widgets.events import WorldChanged
+from wm_console.widgets.footer import ConsoleFooter
 from wm_console.widgets.image import ImageView
 from wm_console.widgets.indicator import OperationIndicator
 from wm_console.widgets.tables import clock
+
+COMPACT_BELOW = 32  # lines: a shorter terminal gets the conflict view's compact layout
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,7 +107,7 @@ class ObjectEditor(KeyRelay, TypeAhead, ImageLoader, ConsoleScreen[None]):
                 yield TextArea(obj.notes if obj is not None else "", id="notes")
                 yield Checkbox("Hazard", obj.hazard if obj is not None else False, id="hazard")
                 yield Button("Store" if obj is None else "Save", variant="primary", id="save")
-        yield Footer()
+        yield ConsoleFooter()
 
     def on_mount(self) -> None:
         super().on_mount()
@@ -214,7 +217,21 @@ class ConflictView(KeyRelay, ConsoleScreen[None]):
             with Horizontal(id="merge-row"):
                 yield Checkbox("Hazard", merge["hazard"], id="merge-hazard")
                 yield Button("Save merge", variant="primary", id="merge")
-        yield Footer()
+        yield ConsoleFooter()
+
+    def on_mount(self) -> None:
+        super().on_mount()
+        self.fit_height(self.app.size.height)
+
+    def on_resize(self, event: events.Resize) -> None:
+        self.fit_height(event.size.height)
+
+    def fit_height(self, lines: int) -> None:
+        """On a short terminal the fields and buttons lose their borders (Textual's compact
+        style): every version, field and button fits in 24 lines."""
+        compact = lines < COMPACT_BELOW
+        for widget in self.query("Input, TextArea, Button, Checkbox"):
+            widget.compact = compact  # type: ignore[attr-defined]
 
     def on_world_changed(self, message: WorldChanged) -> None:
         notice = message.notice

@@ -9,10 +9,11 @@ from PIL import Image
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.widgets import Footer, Static
+from textual.widgets import Static
 
 from wm_console.screens.common import ConsoleScreen, ImageLoader, KeyRelay
 from wm_console.services import SnapshotView
+from wm_console.widgets.footer import ConsoleFooter
 from wm_console.widgets.image import ImageView
 from wm_console.widgets.indicator import OperationIndicator
 from wm_console.widgets.tables import clock
@@ -58,7 +59,7 @@ class SnapshotViewer(KeyRelay, ImageLoader, ConsoleScreen[str | None]):
             info.append(f", {self.poi_label}")
         info.append(f", {s.width}x{s.height}")
         yield Static(info, id="snapshot-info")
-        yield Footer()
+        yield ConsoleFooter()
 
     def on_mount(self) -> None:
         super().on_mount()

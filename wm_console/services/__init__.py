@@ -2,7 +2,9 @@
 
 `ConsoleSession` turns a node's local store into the immutable view models of
 `wm_console.services.models`, performs each role's actions (refusing with `ActionRefused`
-what the role may not do) and reports changes as coalesced past-tense notices.
+what the role may not do) and reports changes as coalesced past-tense notices. Its queries
+read an in-memory mirror of the store (`wm_console.services.readmodel`), kept current by its
+watches: dict lookups, never a read of the store or the network.
 """
 
 from __future__ import annotations

@@ -113,6 +113,8 @@ class NodeStatus:
     behind: int = 0  # about this many updates behind, summed over topics
     robot_kind: str = ""
     pose: Pose | None = None
+    stale: bool = False  # not heard for a while (the view dims it); never for this node
+    lost: bool = False  # not heard for the peer timeout, kept as a robot or for its alert
     # What this view read of the node's alert: clearing it clears exactly that.
     alert_context: VersionVector = field(default=EMPTY, compare=False, repr=False)
 
@@ -301,6 +303,50 @@ class SnapshotView:
         """``"mapper (robot)"``, ``"mapper (unverified)"``."""
         writer = self.taken_by_writer
         return writer.text if writer is not None else self.robot_name
+
+
+# -- annotations -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class AnnotationView:
+    """One version of an annotation of the map (the Annotated 2D Grid): grid cells ``x0..x1``
+    x ``y0..y1`` (inclusive; one cell when `kind` is ``cell``) labelled ``hazard``,
+    ``blocked`` or ``text``. `author` is the writer of this version (`author_writer`), never
+    the value's typed ``author``. Concurrent versions of one id are each a view of their own
+    (`versions` > 1: a conflict), sharing the `context` that removing the id supersedes."""
+
+    annotation_id: str
+    kind: str
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    label: str
+    text: str
+    author: str
+    author_name: str
+    dot: str = ""
+    versions: int = 1  # how many versions of this id are held (siblings included)
+    author_writer: WriterView | None = None
+    context: VersionVector = field(default=EMPTY, compare=False, repr=False)
+
+    @property
+    def conflict(self) -> bool:
+        return self.versions > 1
+
+    @property
+    def author_text(self) -> str:
+        """``"analyst (analyst)"``, ``"analyst (unverified)"``."""
+        writer = self.author_writer
+        return writer.text if writer is not None else self.author_name
+
+    @property
+    def cells_text(self) -> str:
+        """``"cell (12, 40)"`` or ``"12..20 x 40..44"`` (grid cells)."""
+        if (self.x0, self.y0) == (self.x1, self.y1):
+            return f"cell ({self.x0}, {self.y0})"
+        return f"{self.x0}..{self.x1} x {self.y0}..{self.y1}"
 
 
 # -- robots ------------------------------------------------------------------------------------

@@ -1,12 +1,15 @@
 """`ConsoleSession`: the console's one door to the world model (no Textual here).
 
-A session wraps a `WorldStore` (a live `wmds.aio.Node`, or a client of a node's REST API) and,
-when embedded, the live `Node` itself for the peers' sync state. Queries turn the local store
-into the immutable view models of `wm_console.services.models`; actions are the seed's Table 1
+A session wraps a `WorldStore` (a live `wmds.aio.Node`, or a client of a node's REST API) and
+a source of the peers' sync state (the live `Node` itself, or that client: the node's own heard
+times). Queries read the session's in-memory read model (`wm_console.services.readmodel`:
+filled once at start, kept current by the session's watches, told at once of its own writes),
+dict lookups that never touch the store or the network, and turn it into the immutable view
+models of `wm_console.services.models`; actions are the seed's Table 1
 actions of each role, checked against the role (and, for the commander's actions, against who
 holds command) before anything is written, and refused with `ActionRefused` naming why.
 
-Who may do what (`PERMISSIONS`):
+Who may do what (`PERMISSIONS`, from the action registry `wm_console.services.actions`):
 
 - everyone: update_position, start_alert, clear_own_alert;
 - commander: assume_command; holding command: release_command, clear_all_alerts,
@@ -14,7 +17,9 @@ Who may do what (`PERMISSIONS`):
   (the seed's "Assume Command enables the commander functionality");
 - operator: goto_poi, take_snapshot, explore, teleop, stop_robot, set_initial_pose (only its
   own robot when the session was given one);
-- analyst and commander: update_object, resolve_object.
+- analyst and commander: update_object, resolve_object; annotate and remove_annotation (the
+  analyst at any time, the commander while holding command: a ``True`` in `PERMISSIONS`
+  asks the commander, only, to hold command).
 
 Who wrote what is never a field the writer typed (``changed_by``, ``holder_name``, ``set_by``,
 ``designated_by``, ``issued_by``, ``created_by``, ``edited_by``: deprecated, ignored). It is the
@@ -24,9 +29,19 @@ by its certificate in a team with an authority (`WriterView.verified`), else, in
 development mode, the name that node announced, marked unverified. `trust()` says which.
 
 ``await session.start()`` (or ``async with``) subscribes the topics the console shows,
-publishes this node's team info, starts the grid subscriber and watches; `changes()` then
+publishes this node's team info (under the node's own name when the session is not given
+one: an attached console never renames its node), starts the watches, fills the read model,
+starts the grid subscriber and polls the peers every `peer_poll` seconds; `changes()` then
 yields coalesced past-tense notices (`NodesChanged`, `PoisChanged`, `MapChanged`, ...) for the
-app to turn into messages. Everything runs on the event loop's thread, like the node.
+app to turn into messages. Everything runs on the event loop's thread, like the node, except
+the calls of a store whose calls block (`RestStore.blocking`): the reads at start and the
+peer polls run in a worker thread, so they never stall the screen.
+
+The node view fades what is not heard: a node the node has not heard for `stale_after`
+seconds (`STALE_S`) is shown stale, and after the node's peer timeout (`peer_timeout`) its row
+leaves the node view (a one-off console that left), unless it is a robot or its alert is
+active: those stay, marked lost. A node whose team info is held but that was never heard
+since the session started counts from the start.
 """
 
 from __future__ import annotations
@@ -37,12 +52,14 @@ import logging
 import math
 import re
 import secrets
+import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
+from wm_console.services.actions import PERMISSIONS
 from wm_console.services.models import (
     ROLES,
     AckView,
@@ -51,6 +68,7 @@ from wm_console.services.models import (
     AlertsChanged,
     AlertView,
     AnnotationsChanged,
+    AnnotationView,
     CommandView,
     ConsoleRole,
     GridView,
@@ -75,9 +93,19 @@ from wm_console.services.models import (
     WriterView,
     excerpt,
 )
+from wm_console.services.readmodel import (
+    HeldTopic,
+    PeerBook,
+    PeerView,
+    ReadModel,
+    WriteThrough,
+    blocking,
+)
+from wm_console.services.readmodel import peer_timeout as _peer_timeout
 from wmds.core.errors import WmdsError
 from wmds.core.events import KeyChanged
 from wmds.core.vclock import EMPTY, VersionVector
+from wmds.services import annotations as ann
 from wmds.services import objects as odb
 from wmds.services import ontology as o
 from wmds.services.grid import GridSubscriber, GridUpdate
@@ -86,6 +114,7 @@ from wmds.services.store import ChangeStream, WorldStore
 from wmds.services.world import Seen, WorldModel, now_ms, writer_id
 
 log = logging.getLogger("wm_console.services")
+T = TypeVar("T")
 
 CONSOLE_TOPICS = (
     o.TEAM, o.POSITIONS, o.ALERTS, o.OPERATION, o.POIS, o.COMMANDS, o.TELEOP, o.MAP,
@@ -93,37 +122,14 @@ CONSOLE_TOPICS = (
 )  # fmt: skip
 PEER_POLL_S = 1.0  # how often the peers' sync state is looked at
 STALE_S = 3.0  # a peer not heard for this long is shown as stale (a NodesChanged when crossed)
+START_WAIT_S = 5.0  # an attached node's watch streams are waited for this long at start
+WRITERS_KEPT = 4096  # writers kept by origin (all forgotten when more come: a flood)
 COVERAGE_RADIUS_M = 1.0  # map coverage is measured in this radius around a POI
 ROBOT_ROLES = ("robot", "sim")
 _POI_ID = re.compile(r"^poi-(\d{13})-")
+_ANNOTATION_ID = re.compile(r"^ann-(\d{13})-")
 
-ALL: frozenset[ConsoleRole] = frozenset(ROLES)
-COMMANDER: frozenset[ConsoleRole] = frozenset({"commander"})
-OPERATOR: frozenset[ConsoleRole] = frozenset({"operator"})
-EDITORS: frozenset[ConsoleRole] = frozenset({"commander", "analyst"})
-
-# action -> (roles allowed, needs command held, what it does: for the refusal message)
-PERMISSIONS: dict[str, tuple[frozenset[ConsoleRole], bool, str]] = {
-    "update_position": (ALL, False, "update their position"),
-    "start_alert": (ALL, False, "start an alert"),
-    "clear_own_alert": (ALL, False, "clear their alert"),
-    "assume_command": (COMMANDER, False, "assume command"),
-    "release_command": (COMMANDER, True, "release command"),
-    "clear_all_alerts": (COMMANDER, True, "clear all alerts"),
-    "start_operation": (COMMANDER, True, "start the operation"),
-    "stop_operation": (COMMANDER, True, "stop the operation"),
-    "designate_poi": (COMMANDER, True, "designate a POI"),
-    "remove_poi": (COMMANDER, True, "remove a POI"),
-    "store_object_from_snapshot": (COMMANDER, True, "store an object of interest"),
-    "goto_poi": (OPERATOR, False, "send a robot to a POI"),
-    "take_snapshot": (OPERATOR, False, "command a snapshot"),
-    "explore": (OPERATOR, False, "send a robot exploring"),
-    "teleop": (OPERATOR, False, "teleoperate a robot"),
-    "stop_robot": (OPERATOR, False, "stop a robot"),
-    "set_initial_pose": (OPERATOR, False, "set a robot's initial pose"),
-    "update_object": (EDITORS, False, "edit an object of interest"),
-    "resolve_object": (EDITORS, False, "resolve an object's concurrent versions"),
-}
+# Who may do what: `PERMISSIONS` of the action registry (`wm_console.services.actions`).
 
 
 class PeerSource(Protocol):
@@ -204,13 +210,17 @@ class ChangeFeed:
 class ConsoleSession:
     """``async with ConsoleSession(node, node, role="commander") as session: ...``.
 
-    `store` is where reads and writes go; `node` (optional) gives the peers' sync state for
-    the node view; `robot` is the robot (node id or name) an operator's console commands.
+    `store` is where writes go (and what the read model mirrors); `node` (optional) gives the
+    peers' sync state for the node view (a live node, or the `RestStore` of an attached one);
+    `robot` is the robot (node id or name) an operator's console commands; `name` is the one
+    its team info publishes (the store's by default). `stale_after` and `peer_timeout` (the
+    node's own by default) time the fading of nodes not heard (see the module's text).
     """
 
     def __init__(
         self, store: WorldStore, node: PeerSource | None = None, *, role: ConsoleRole,
         robot: str | None = None, name: str | None = None, peer_poll: float = PEER_POLL_S,
+        stale_after: float = STALE_S, peer_timeout: float | None = None,
     ) -> None:  # fmt: skip
         if role not in ROLES:
             raise ValueError(f"role must be one of {', '.join(ROLES)}, not {role!r}")
@@ -219,37 +229,53 @@ class ConsoleSession:
         self.role: ConsoleRole = role
         self.robot = robot
         self.name = store.name if name is None else name
-        self.world = WorldModel(store)
+        self._read = ReadModel()
+        self.world = WorldModel(WriteThrough(store, self._read))  # writes tell the read model
         self.objects_db = odb.ObjectDatabase(self.world)
         self.shots = SnapshotStore(self.world)
-        self.grid_subscriber = GridSubscriber(store)
+        self._blocking = blocking(store)
+        # the map topic (subscribed at start with the others): read from memory, fetched off
+        # the loop, when the store's reads block
+        map_topic = store.topic(o.MAP)
+        self._map = HeldTopic(map_topic) if self._blocking else None
+        self.grid_subscriber = GridSubscriber(self._map if self._map is not None else map_topic)
         self._peer_poll = peer_poll
+        self._stale_after = stale_after
+        self._peer_timeout = _peer_timeout(node) if peer_timeout is None else peer_timeout
+        self._book = PeerBook(time.monotonic())
+        self._writers: dict[str, WriterView] = {}  # by dot origin, until names may change
+        self._names_heard: object = None  # the peers' names and roles as last polled
         self._feeds: list[ChangeFeed] = []
         self._callbacks: list[Callable[[Notice], None]] = []
         self._watches: list[ChangeStream] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._remove_grid_listener: Callable[[], None] | None = None
         self._started = False
+        self._live = False  # the read model is filled and its watches keep it current
         self._trust: TrustView | None = None
+        self._skipped_annotations: set[tuple[str, str]] = set()  # (key, dot) not valid
 
     @property
     def node_id(self) -> str:
         return self.store.node_id
 
+    @property
+    def read(self) -> ReadModel:
+        """What the queries read. A session not started (no watch keeps it current: a
+        script's, a test's) reads the store afresh for each query, as it was then."""
+        if not self._live:
+            self._read.reset(self._read.fetch(self.store))
+        return self._read
+
     # -- lifecycle ---------------------------------------------------------------------------
 
     async def start(self, *, subscribe: bool = True, publish_info: bool = True) -> None:
-        """Subscribe the console's topics, publish this node's info, start watching."""
+        """Subscribe the console's topics, publish this node's info, start watching, fill
+        the read model, poll the peers once."""
         if self._started:
             return
         self._started = True
-        if subscribe:
-            for topic in CONSOLE_TOPICS:
-                self.store.subscribe(topic)
-        if publish_info:
-            info = self.world.info(self.node_id)
-            if info is None or (info.role, info.name) != (self.role, self.name):
-                self.world.set_info(self.role, name=self.name)
+        await self._off_loop(lambda: self._join(subscribe, publish_info))
         pumps: list[tuple[str, str, Callable[[KeyChanged], Iterable[Notice]]]] = [
             (o.TEAM, o.NODES_PREFIX, self._on_team),
             (o.POSITIONS, o.NODES_PREFIX, self._on_position),
@@ -267,10 +293,51 @@ class ConsoleSession:
             self._tasks.append(
                 asyncio.create_task(self._pump(watch, convert), name=f"console-{topic}")
             )
+        held_map = self._map
+        map_watch = held_map.opened() if held_map is not None else None
+        await self._connected(*([map_watch] if map_watch is not None else []))
+        self._read.loading()
+        entries, tiles = await self._off_loop(
+            lambda: (self._read.fetch(self.store), held_map.fetch() if held_map else {})
+        )
+        self._read.loaded(entries)
+        if held_map is not None:
+            held_map.filled(tiles)
+        self._live = True
         self._remove_grid_listener = self.grid_subscriber.add_listener(self._on_grid)
         await self.grid_subscriber.start()
         if self.node is not None:
+            await self._poll_once()  # the first screen shows the peers already
             self._tasks.append(asyncio.create_task(self._poll_peers(), name="console-peers"))
+
+    def _join(self, subscribe: bool, publish_info: bool) -> None:
+        """Subscribe the console's topics and publish this node's info, if it changed (on
+        the store itself: the read model is filled after)."""
+        if subscribe:
+            for topic in CONSOLE_TOPICS:
+                self.store.subscribe(topic)
+        if publish_info:
+            world = WorldModel(self.store)
+            info = world.info(self.node_id)
+            if info is None or (info.role, info.name) != (self.role, self.name):
+                world.set_info(self.role, name=self.name)
+
+    async def _off_loop(self, call: Callable[[], T]) -> T:
+        """`call()` in a worker thread when the store's calls block, else here."""
+        if self._blocking:
+            return await asyncio.to_thread(call)
+        return call()
+
+    async def _connected(self, *more: ChangeStream) -> None:
+        """Wait until the watches' streams are open (an attached node's: nothing changed
+        after the read model is filled is missed); a node's own watches are at once."""
+        waits = [
+            wait(START_WAIT_S)
+            for watch in (*self._watches, *more)
+            if callable(wait := getattr(watch, "wait_connected", None))
+        ]
+        if waits:
+            await asyncio.gather(*waits)
 
     async def close(self) -> None:
         for watch in self._watches:
@@ -288,7 +355,7 @@ class ConsoleSession:
         await self.grid_subscriber.close()
         for feed in list(self._feeds):
             feed.close()
-        self._started = False
+        self._started = self._live = False
 
     async def __aenter__(self) -> ConsoleSession:
         await self.start()
@@ -324,6 +391,10 @@ class ConsoleSession:
         self, watch: ChangeStream, convert: Callable[[KeyChanged], Iterable[Notice]]
     ) -> None:
         async for change in watch:
+            self._read.learn(change)  # first: a query made on the notice sees the change
+            if change.entry is not None:  # its writers as the store names them now
+                for version in change.entry.versions:
+                    self._writers.pop(version.dot.node, None)
             try:
                 notices = list(convert(change))
             except o.OntologyError as exc:  # a key outside the ontology: nothing to show
@@ -332,6 +403,7 @@ class ConsoleSession:
             self._emit(notices)
 
     def _on_team(self, change: KeyChanged) -> Iterable[Notice]:
+        self._writers.clear()  # an announced name or role changed
         node = o.key_param(o.TEAM, change.key, "node")
         return (NodesChanged(), RobotsChanged(frozenset({node})))
 
@@ -370,35 +442,44 @@ class ConsoleSession:
         self._emit((MapChanged(frozenset(update.tiles), update.reloaded),))
 
     async def _poll_peers(self) -> None:
-        seen: object = None
+        seen = self._node_view_state()
         while True:
-            try:
-                state = self._peer_state()
-            except Exception:  # the node stopped under us: keep the last state shown
-                state = seen
-            if seen is not None and state != seen:
+            await asyncio.sleep(self._peer_poll)
+            await self._poll_once()
+            state = self._node_view_state()
+            if state != seen:
                 self._emit((NodesChanged(),))
             seen = state
-            await asyncio.sleep(self._peer_poll)
 
-    def _peer_state(self) -> object:
-        assert self.node is not None
+    async def _poll_once(self) -> None:
+        """The node's peers into the peer book (in a worker thread when the node's calls
+        block: an attached node's ``GET /api/v1/node``)."""
+        node = self.node
+        assert node is not None
+        try:
+            peers = await asyncio.to_thread(node.peers) if blocking(node) else node.peers()
+        except Exception:  # the node stopped under us, or is out of reach: keep what is shown
+            self._book.failed()
+            return
+        self._book.polled(peers, time.monotonic())
+        heard = sorted((p.node_id, p.name, p.role) for p in self._book.peers.values())
+        if heard != self._names_heard:
+            self._names_heard = heard
+            self._writers.clear()  # a name announced in a beacon changed
+
+    def _node_view_state(self) -> object:
+        """What the node view shows of every node, but positions and heard times: a
+        `NodesChanged` when it changes (a node turned stale, left or came back)."""
         return tuple(
-            sorted(
-                (
-                    peer.node_id,
-                    peer.last_heard_s > STALE_S,
-                    tuple(sorted((t, s.caught_up, s.behind) for t, s in peer.sync.items())),
-                )
-                for peer in self.node.peers()
-            )
+            (n.node_id, n.name, n.role, n.stale, n.lost, n.caught_up, n.behind)
+            for n in self.nodes()
         )
 
     # -- permissions -------------------------------------------------------------------------
 
     def holds_command(self) -> bool:
         """This console's node holds command: it wrote the command holder's record held."""
-        seen = self.world.command_holder_seen()
+        seen = self.read.command_holder_seen()
         return seen is not None and bool(seen.value.holder) and self._wrote(seen.origin)
 
     def _wrote(self, origin: str) -> bool:
@@ -421,7 +502,7 @@ class ConsoleSession:
         if self.role not in roles:
             who = " or ".join(f"the {r}" if r == "commander" else f"an {r}" for r in sorted(roles))
             raise ActionRefused(f"only {who} can {what} (this console is the {self.role}'s)")
-        if needs_command and not self.holds_command():
+        if needs_command and self.role == "commander" and not self.holds_command():
             holder = self._holder()
             now = f"{holder.text} holds it" if holder is not None else "nobody holds it"
             raise ActionRefused(
@@ -431,12 +512,16 @@ class ConsoleSession:
     # -- queries -----------------------------------------------------------------------------
 
     def nodes(self) -> list[NodeStatus]:
-        """Every node of the team known here (its info, a peer's beacon, or this node)."""
-        team = self.world.team()
-        alerts_seen = self.world.alerts_seen(active_only=False)
+        """Every node of the team known here (its info, a peer's beacon, or this node),
+        with the heard times of the last peer poll. A node not heard for `stale_after` is
+        `stale`; one not heard for the peer timeout is left out, unless it is a robot or
+        its alert is active (then it is `lost`)."""
+        team = self.read.team()
+        alerts_seen = self.read.alerts_seen(active_only=False)
         alerts = {node: seen.value for node, seen in alerts_seen.items()}
-        locations = self.world.locations()
-        peers = {peer.node_id: peer for peer in self._peers()}
+        locations = self.read.locations()
+        peers = self._peers()
+        now = time.monotonic()
         found = []
         for node_id in set(team) | set(peers) | {self.node_id}:
             info = team.get(node_id)
@@ -448,6 +533,16 @@ class ConsoleSession:
             role = info.role if info is not None else (peer.role if peer is not None else "")
             if is_self and not role:
                 role = self.role
+            heard: float | None = 0.0 if is_self else None
+            stale = lost = False
+            if not is_self and self.node is not None:
+                heard = self._book.heard_s(node_id, now)
+                unheard = self._book.unheard_s(node_id, now)
+                stale = unheard > self._stale_after
+                if unheard > self._peer_timeout:
+                    if not (role in ROBOT_ROLES or (alert is not None and alert.active)):
+                        continue  # gone: a one-off console that left leaves the view
+                    lost = True
             found.append(
                 NodeStatus(
                     node_id=node_id,
@@ -456,13 +551,15 @@ class ConsoleSession:
                     is_self=is_self,
                     alert_active=alert is not None and alert.active,
                     alert_reason=alert.reason if alert is not None and alert.active else "",
-                    last_heard_s=0.0 if is_self else (peer.last_heard_s if peer else None),
+                    last_heard_s=heard,
                     caught_up=is_self
                     or self.node is None
                     or (peer is not None and all(s.caught_up for s in sync)),
                     behind=sum(s.behind for s in sync),
                     robot_kind=info.robot_kind if info is not None else "",
                     pose=_pose(locations.get(node_id)),
+                    stale=stale,
+                    lost=lost,
                     alert_context=(
                         alerts_seen[node_id].context if node_id in alerts_seen else EMPTY
                     ),
@@ -475,7 +572,7 @@ class ConsoleSession:
         names = self._names()
         writers = self._writer_lookup()
         found = []
-        for node, seen in sorted(self.world.alerts_seen(active_only=active_only).items()):
+        for node, seen in sorted(self.read.alerts_seen(active_only=active_only).items()):
             writer = writers(seen.origin) if seen.origin else None
             found.append(
                 AlertView(
@@ -493,10 +590,10 @@ class ConsoleSession:
     def operation(self) -> OperationView:
         """The operation state and the command holder, each named by the writer of its
         version: "started by commander (commander)", never a typed ``changed_by``."""
-        state = self.world.operation_seen()
+        state = self.read.operation_seen()
         writer = self._writer_lookup()
         changed = writer(state.origin) if state is not None else None
-        held = self.world.command_holder_seen()
+        held = self.read.command_holder_seen()
         holder = writer(held.origin) if held is not None and held.value.holder else None
         return OperationView(
             running=state is not None and state.value.running,
@@ -532,7 +629,7 @@ class ConsoleSession:
         by creation time for the ids this console makes (``poi-<ms>-<hex>``), then by id: the
         same on every node holding the same POIs.
         """
-        seen = self.world.pois_seen(include_removed=True)
+        seen = self.read.pois_seen(include_removed=True)
         held = {pid: read.value for pid, read in seen.items()}
         numbers = {pid: n for n, pid in enumerate(sorted(held, key=_poi_order), start=1)}
         origin = self._robot_location(robot)
@@ -569,13 +666,13 @@ class ConsoleSession:
         """Every object of interest held, most recently seen first."""
         writer = self._writer_lookup()
         shots = self._snapshot_times()
-        found = [_object_view(obj, writer, shots) for obj in self.objects_db.list()]
+        found = [_object_view(obj, writer, shots) for obj in self.read.objects()]
         return sorted(
             (obj for obj in found if obj is not None), key=lambda x: (-x.seen_ms, x.object_id)
         )
 
     def object(self, object_id: str) -> StoredObject | None:
-        obj = self.objects_db.get(object_id)
+        obj = self.read.object(object_id)
         if obj is None:
             return None
         return _object_view(obj, self._writer_lookup(), self._snapshot_times())
@@ -583,21 +680,21 @@ class ConsoleSession:
     def snapshots(self) -> list[SnapshotView]:
         """Every snapshot held, oldest first."""
         writer = self._writer_lookup()
-        return [_snapshot_view(shot, writer) for shot in self.shots.list()]
+        return [_snapshot_view(shot, writer) for shot in self.read.snapshots()]
 
     def snapshot(self, snapshot_id: str) -> SnapshotView | None:
-        shot = self.shots.get(snapshot_id)
+        shot = self.read.snapshot(snapshot_id)
         return None if shot is None else _snapshot_view(shot, self._writer_lookup())
 
     def snapshot_jpeg(self, snapshot_id: str) -> bytes | None:
         """The full JPEG of a snapshot (for the viewer), None if not held."""
-        shot = self.shots.get(snapshot_id)
+        shot = self.read.snapshot(snapshot_id)
         return None if shot is None else shot.jpeg
 
     def robots(self) -> list[RobotView]:
         """Every robot of the team (nodes whose info says robot or sim), by name."""
         found = []
-        for node_id, info in self.world.team().items():
+        for node_id, info in self.read.team().items():
             if info.role in ROBOT_ROLES:
                 found.append(self._robot_view(node_id, info))
         return sorted(found, key=lambda r: (r.name.lower(), r.node_id))
@@ -643,7 +740,7 @@ class ConsoleSession:
         if not reason:
             raise ActionFailed("an alert needs a reason")
         alert = self._do(lambda: self.world.start_alert(reason))
-        seen = self.world.alerts_seen(active_only=False).get(self.node_id)
+        seen = self.read.alert_seen(self.node_id)
         writer = self.writer(seen.origin) if seen is not None and seen.origin else None
         return AlertView(
             self.node_id, self.name, True, alert.reason,
@@ -700,7 +797,7 @@ class ConsoleSession:
         """Remove a POI: the versions `context` covers (a `Poi.context`: the POI as shown),
         or as held now. An edit made after stays, as a sibling."""
         self._require("remove_poi")
-        if self.world.poi(poi_id) is None:
+        if self.read.poi(poi_id) is None:
             raise ActionFailed(f"no POI {poi_id!r} is held here")
         self._do(lambda: self.world.remove_poi(poi_id, context=context))
 
@@ -727,7 +824,7 @@ class ConsoleSession:
         """Command `robot` (this console's by default) to drive to a POI."""
         self._require("goto_poi")
         target = self._commanded_robot(robot)
-        poi = self.world.poi(poi_id)
+        poi = self.read.poi(poi_id)
         if poi is None or poi.status == "removed":
             raise ActionFailed(f"no POI {poi_id!r} is held here (or it was removed)")
         command = self._do(lambda: self.world.send_command(target, "goto_poi", poi=poi_id))
@@ -738,7 +835,7 @@ class ConsoleSession:
         self._require("take_snapshot")
         target = self._commanded_robot(robot)
         if not poi:
-            status = self.world.status_of(target)
+            status = self.read.status_of(target)
             poi = status.goal.poi if status is not None and status.goal is not None else ""
         command = self._do(lambda: self.world.send_command(target, "snapshot", poi=poi or None))
         return self._sent(target, command)
@@ -836,6 +933,83 @@ class ConsoleSession:
         assert view is not None  # a save writes a live version
         return replace(view, written="" if saved.written is None else str(saved.written))
 
+    # -- annotations (the Annotated 2D Grid: analyst, commander holding command) --------------
+
+    def annotations(self) -> list[AnnotationView]:
+        """Every version of every annotation held (concurrent siblings each shown, marked
+        `conflict`), oldest made here first. Who made one is the writer of its version; a
+        version that is not a valid annotation is skipped and counted
+        (`annotations_skipped`)."""
+        writer = self._writer_lookup()
+        found = []
+        for entry in self.read.entries(o.ANNOTATIONS, ann.PREFIX):
+            key, annotation_id = entry.key, ann.id_of(entry.key)
+            if annotation_id is None:
+                continue
+            versions = []
+            for record in entry.versions:
+                if record.value is None:
+                    continue
+                shown = _annotation_of(annotation_id, record.value)
+                if shown is None:
+                    self._skipped_annotations.add((key, str(record.dot)))
+                else:
+                    versions.append((shown, record))
+            for a, record in versions:
+                w = writer(record.dot.node)
+                view = AnnotationView(
+                    annotation_id, a.kind, a.x0, a.y0, a.x1, a.y1, a.label, a.text,
+                    author=w.node_id, author_name=w.name, dot=str(record.dot),
+                    versions=len(versions), author_writer=w, context=entry.context,
+                )  # fmt: skip
+                found.append(view)
+        return sorted(found, key=lambda a: (*_annotation_order(a.annotation_id), a.dot))
+
+    @property
+    def annotations_skipped(self) -> int:
+        """Versions of annotations seen that are not valid annotations (never shown)."""
+        return len(self._skipped_annotations)
+
+    def annotate(
+        self, x0: int, y0: int, x1: int | None = None, y1: int | None = None, *,
+        label: str, text: str = "",
+    ) -> AnnotationView:  # fmt: skip
+        """Annotate cell (x0, y0), or the region between corner cells (x0, y0) and (x1, y1)
+        (inclusive, in any order), as ``hazard``, ``blocked`` or ``text`` (which needs a text).
+        The typed ``author`` is written as this node's id, for readers of the previous
+        version; nothing shows it."""
+        self._require("annotate")
+        x1, y1 = x0 if x1 is None else x1, y0 if y1 is None else y1
+        (gx0, gx1), (gy0, gy1) = sorted((x0, x1)), sorted((y0, y1))
+        kind = "cell" if (gx0, gy0) == (gx1, gy1) else "region"
+        annotation_id = f"ann-{now_ms():013d}-{secrets.token_hex(2)}"
+        try:
+            made = ann.Annotation(
+                annotation_id, kind, gx0, gy0, gx1, gy1, label, text.strip(), self.node_id
+            )
+            self._annotation_service().put(made, context=EMPTY)
+        except (ann.AnnotationError, o.OntologyError) as exc:
+            raise ActionFailed(str(exc)) from None
+        view = next((a for a in self.annotations() if a.annotation_id == annotation_id), None)
+        assert view is not None  # just written here
+        return view
+
+    def remove_annotation(self, annotation_id: str, context: VersionVector | None = None) -> None:
+        """Remove an annotation: the versions `context` covers (an `AnnotationView.context`:
+        as shown, siblings included), or as held now. A version written after stays."""
+        self._require("remove_annotation")
+        try:
+            removed = self._annotation_service().remove(annotation_id, context=context)
+        except (ann.AnnotationError, o.OntologyError) as exc:
+            raise ActionFailed(str(exc)) from None
+        if not removed:
+            raise ActionFailed(f"no annotation {annotation_id!r} is held here")
+
+    def _annotation_service(self) -> ann.AnnotationService:
+        """The service over the topic as the session writes it (the read model told at once)."""
+        topic = WriteThrough(self.store, self._read).topic(o.ANNOTATIONS)
+        return ann.AnnotationService(topic, author=self.node_id)
+
     # -- helpers -----------------------------------------------------------------------------
 
     def _do(self, write: Callable[[], Any]) -> Any:
@@ -845,19 +1019,12 @@ class ConsoleSession:
         except (o.OntologyError, odb.ObjectError, KeyError) as exc:
             raise ActionFailed(str(exc).strip("'\"")) from None
 
-    def _peers(self) -> list[Any]:
-        if self.node is None:
-            return []
-        try:
-            return self.node.peers()
-        except Exception:  # a stopped node has no peers to show
-            return []
+    def _peers(self) -> dict[str, PeerView]:
+        """The node's peers as last polled, by node id (none without a peer source)."""
+        return self._book.peers if self.node is not None else {}
 
     def _info(self, node: str) -> o.NodeInfo | None:
-        try:
-            return self.world.info(node)
-        except o.OntologyError:
-            return None
+        return self.read.info(node)
 
     def _names(self) -> dict[str, str]:
         return {node: name for node, (name, _) in self._announced().items()}
@@ -865,20 +1032,23 @@ class ConsoleSession:
     def _announced(self) -> dict[str, tuple[str, str]]:
         """Name and role of every node as it announced them (its team info, else its
         beacon; this console's own), by node id: never verified."""
-        announced = {peer.node_id: (peer.name, peer.role) for peer in self._peers()}
-        announced.update((node, (i.name, i.role)) for node, i in self.world.team().items())
+        announced = {peer.node_id: (peer.name, peer.role) for peer in self._peers().values()}
+        announced.update((node, (i.name, i.role)) for node, i in self.read.team().items())
         announced.setdefault(self.node_id, (self.name, self.role))
         return announced
 
     def _verified(self, origin: str) -> WriterView | None:
         """The store's verified member writing under `origin`, or None (not verified)."""
+        try:
+            return self._member(origin)
+        except WmdsError:  # a stopped node, an unreachable one: nothing verified here
+            return None
+
+    def _member(self, origin: str) -> WriterView | None:
         lookup = getattr(self.store, "writer", None)
         if not callable(lookup):
             return None
-        try:
-            member = lookup(origin)
-        except WmdsError:  # a stopped node, an unreachable one: nothing verified here
-            return None
+        member = lookup(origin)
         if member is None:
             return None
         return WriterView(str(member.id), str(member.name), str(member.role), verified=True)
@@ -887,22 +1057,38 @@ class ConsoleSession:
         self, origin: str, announced: Mapping[str, tuple[str, str]] | None = None
     ) -> WriterView:
         """The writer under `origin`: the store's verified member, else the name the node
-        announced (`announced`, read now if not given; or its id), marked unverified."""
-        found = self._verified(origin)
-        if found is not None:
-            return found
-        node = writer_id(origin)
-        name, role = (self._announced() if announced is None else announced).get(node, ("", ""))
-        return WriterView(node, name or node, role, verified=False)
+        announced (`announced`, read now if not given; or its id), marked unverified.
+        Kept per origin until a name or a role may have changed (a team change, a peer's
+        beacon) or a version of that origin arrives (which a member's node accepts only
+        once it holds that member's certificate)."""
+        cached = self._writers.get(origin)
+        if cached is not None:
+            return cached
+        try:
+            found = self._member(origin)
+        except WmdsError:  # not verified now, and not kept: the store may say later
+            found, keep = None, False
+        else:
+            keep = True
+        if found is None:
+            node = writer_id(origin)
+            names = self._announced() if announced is None else announced
+            name, role = names.get(node, ("", ""))
+            found = WriterView(node, name or node, role, verified=False)
+        if keep:
+            if len(self._writers) >= WRITERS_KEPT:
+                self._writers.clear()
+            self._writers[origin] = found
+        return found
 
     def _writer_lookup(self) -> Callable[[str], WriterView]:
         """`_writer` for many versions: the announced names read once, if ever needed."""
         announced: dict[str, tuple[str, str]] = {}
 
         def lookup(origin: str) -> WriterView:
-            found = self._verified(origin)
-            if found is not None:
-                return found
+            cached = self._writers.get(origin)
+            if cached is not None:
+                return cached
             if not announced:
                 announced.update(self._announced())
             return self._writer(origin, announced)
@@ -912,7 +1098,7 @@ class ConsoleSession:
     def _holder(self, announced: Mapping[str, tuple[str, str]] | None = None) -> WriterView | None:
         """Who holds command: the writer of the command holder's record when it says held
         (its `holder` is not ""), whatever node id that field names; None when released."""
-        seen = self.world.command_holder_seen()
+        seen = self.read.command_holder_seen()
         if seen is None or not seen.value.holder:
             return None
         return self._writer(seen.origin, announced)
@@ -943,7 +1129,7 @@ class ConsoleSession:
         wanted = robot if robot is not None else self.robot
         if not wanted:
             raise ActionFailed("no robot given (start the console with --robot NAME)")
-        team = self.world.team()
+        team = self.read.team()
         if wanted in team:
             return wanted
         matches = [
@@ -966,20 +1152,20 @@ class ConsoleSession:
         if robot is None and self.robot is None:
             return None
         try:
-            return self.world.location(self._robot_id(robot))
+            return self.read.location(self._robot_id(robot))
         except (ActionFailed, o.OntologyError):
             return None
 
     def _robot_view(self, node_id: str, info: o.NodeInfo | None) -> RobotView:
-        status = self.world.status_of(node_id)
-        command = self.world.command_seen(node_id)
-        ack = self.world.ack_of(node_id)
+        status = self.read.status_of(node_id)
+        command = self.read.command_seen(node_id)
+        ack = self.read.ack_of(node_id)
         goal = status.goal if status is not None else None
         return RobotView(
             node_id=node_id,
             name=info.name if info is not None else node_id,
             kind=info.robot_kind if info is not None else "",
-            pose=_pose(self.world.location(node_id)),
+            pose=_pose(self.read.location(node_id)),
             mode=status.mode if status is not None else "",
             message=status.message if status is not None else "",
             goal=Pose(goal.x, goal.y) if goal is not None else None,
@@ -996,21 +1182,13 @@ class ConsoleSession:
 
     def _sent(self, robot: str, command: o.RobotCommand) -> CommandView:
         """The command this console just sent `robot`, named by its writer as held."""
-        seen = self.world.command_seen(robot)
+        seen = self.read.command_seen(robot)
         if seen is not None and seen.value.id == command.id:
             return self._command_view(seen)
         return CommandView(command.id, command.kind, command.poi or "")  # replaced already
 
     def _snapshot_times(self) -> dict[str, int]:
-        times = {}
-        for sid in self.shots.ids():
-            try:
-                shot = self.shots.get(sid)
-            except o.OntologyError:
-                continue
-            if shot is not None:
-                times[sid] = shot.value.taken_ms
-        return times
+        return {shot.snapshot_id: shot.value.taken_ms for shot in self.read.snapshots()}
 
 
 # -- conversions -------------------------------------------------------------------------------
@@ -1025,6 +1203,23 @@ def _pose(location: o.Location | None) -> Pose | None:
 def _poi_order(poi_id: str) -> tuple[int, int, str]:
     found = _POI_ID.match(poi_id)
     return (0, int(found.group(1)), poi_id) if found else (1, 0, poi_id)
+
+
+def _annotation_order(annotation_id: str) -> tuple[int, int, str]:
+    found = _ANNOTATION_ID.match(annotation_id)
+    return (0, int(found.group(1)), annotation_id) if found else (1, 0, annotation_id)
+
+
+def _annotation_of(annotation_id: str, value: object) -> ann.Annotation | None:
+    """The annotation a stored value holds, None if it is not one. Lenient where the
+    ontology is (``text`` may be absent), and its typed ``author`` is never read."""
+    if not isinstance(value, dict):
+        return None
+    try:
+        fields = [value[name] for name in ("kind", "x0", "y0", "x1", "y1", "label")]
+        return ann.Annotation(annotation_id, *fields, text=value.get("text", ""))
+    except (KeyError, TypeError, ann.AnnotationError):
+        return None
 
 
 def _coverage(grid: Any, x: float, y: float) -> float:

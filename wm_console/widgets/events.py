@@ -1,9 +1,9 @@
 """`WorldChanged`: a `ConsoleSession` change notice as a Textual message.
 
 The app's change worker posts one to every screen of the stack for each notice of
-`ConsoleSession.changes()`; for high-rate kinds (positions, robots, map tiles) a newer pending
-message supersedes the one not yet handled (`can_replace`) and carries the merged notice, so
-a busy screen handles one.
+`ConsoleSession.changes()`; for high-rate kinds (positions, robots, map tiles, the nodes and
+their sync state) a newer pending message supersedes the one not yet handled (`can_replace`)
+and carries the merged notice, so a busy screen handles one.
 """
 
 from __future__ import annotations
@@ -12,12 +12,13 @@ from textual.message import Message
 
 from wm_console.services import (
     MapChanged,
+    NodesChanged,
     Notice,
     PositionsChanged,
     RobotsChanged,
 )
 
-COALESCED: tuple[type[Notice], ...] = (MapChanged, PositionsChanged, RobotsChanged)
+COALESCED: tuple[type[Notice], ...] = (MapChanged, NodesChanged, PositionsChanged, RobotsChanged)
 
 
 class WorldChanged(Message, bubble=False):

@@ -3,20 +3,37 @@
 The map cursor is how a person "clicks the map": arrows or ``hjkl`` move it one character,
 Enter (or a mouse click) selects the point under it (`MapView.CellSelected`). ``HJKL`` /
 shift+arrows pan, ``+``/``-`` zoom, ``b`` toggles braille/ASCII, ``f`` follows the next robot,
-``0`` fits the whole map. All drawing is `wm_console.rendering`; this widget only keeps the
-viewport state and turns keys and clicks into it.
+``0`` fits the whole map, ``t`` toggles the snapshots' thumbnails (drawn when zoomed in, see
+`wm_console.rendering.thumbnails`; the glyph otherwise). All drawing is
+`wm_console.rendering`; this widget only keeps the viewport state, turns keys and clicks into
+it, and has the thumbnails it is given decoded in a thread, once each (their glyphs are drawn
+until then). A region being picked (`anchor`: its first corner) is drawn from that corner to
+the cursor.
+
+Only what changed is redrawn (Textual's line API): the map is composed into one `Text` per row
+as a frame; after a change the new frame is compared with the one shown, row by row (text and
+spans), and only the rows that differ are converted to `Strip`s and repainted; the others keep
+their Strips. A new viewport (resize, zoom, pan, mode, fit) repaints the whole widget. Markers
+or a map equal to those shown change nothing.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
+from typing import Self
 
 import numpy as np
-from rich.text import Text
-from textual import events
+from rich.text import Span, Text
+from textual import events, work
 from textual.binding import Binding, BindingType
+from textual.content import Content
+from textual.content import Span as ContentSpan
+from textual.geometry import Region
 from textual.message import Message
+from textual.strip import Strip
+from textual.style import Style as VisualStyle
+from textual.visual import Visual
 from textual.widget import Widget
 
 from wm_console.rendering.grid import (
@@ -25,6 +42,7 @@ from wm_console.rendering.grid import (
     cell_to_char,
     cell_to_world,
     centered_on,
+    char_block,
     char_to_cell,
     ensure_visible,
     fit_viewport,
@@ -34,12 +52,29 @@ from wm_console.rendering.grid import (
     zoom_in,
     zoom_out,
 )
-from wm_console.rendering.overlay import Cursor, Highlight, Marker, MarkerKind, compose_map
+from wm_console.rendering.overlay import (
+    CellStyle,
+    Cursor,
+    Highlight,
+    MapRow,
+    Marker,
+    MarkerKind,
+    Thumbnail,
+    compose_rows,
+    markers_at,
+    place_marker,
+    snapshots_at,
+)
+from wm_console.rendering.thumbnails import ThumbnailCache, decode_thumbnail, thumbnails_fit
 from wm_console.services import GridView
 
 ROBOT_KINDS = (MarkerKind.MAPPER, MarkerKind.SURVEYOR, MarkerKind.ROBOT)
 # Before any map is held: 20 m x 20 m of unknown around the origin, so points can be picked.
 EMPTY_GRID = GridView(np.full((200, 200), -1, dtype=np.int8), 0.1, -10.0, -10.0, 16)
+PICKING_STYLE = "on #005f87"  # the region being picked, from its first corner to the cursor
+NO_MAP_HINT = " no map yet "
+STYLE_CACHE_SIZE = 4096  # converted styles kept (thumbnails bring one or two per pixel pair)
+Block = tuple[int, int, int, int]  # cells gx0, gy0, gx1, gy1 (inclusive)
 
 
 class MapView(Widget, can_focus=True):
@@ -59,6 +94,7 @@ class MapView(Widget, can_focus=True):
         Binding("b", "toggle_mode", "Braille/ASCII", show=False, priority=True),
         Binding("f", "follow", "Follow robot", show=False, priority=True),
         Binding("0", "fit", "Fit map", show=False, priority=True),
+        Binding("t", "toggle_thumbnails", "Thumbnails", show=False, priority=True),
         Binding("enter", "select", "Select point", show=False, priority=True),
     ]
 
@@ -93,6 +129,21 @@ class MapView(Widget, can_focus=True):
         self.center: tuple[int, int] | None = None  # None: fit the map at the next render
         self.cursor: tuple[int, int] | None = None
         self.follow: str | None = None  # marker key of the robot followed
+        self.thumbnails_on = True  # draw snapshots' thumbnails when the zoom leaves room
+        self.thumbnail_data: Mapping[str, bytes] = {}  # JPEG thumbnails by snapshot key
+        self.anchor: Block | None = None  # the first corner of a region being picked
+        self._thumbnails = ThumbnailCache()
+        self._decoding: set[str] = set()  # snapshot keys being decoded now
+        # The frame shown: its rows, composed for `_frame_vp`, and their Strips (None: not
+        # converted yet), made with `_strip_style` and the styles converted in `_styles`.
+        self._lines: list[MapRow] = []
+        self._strips: list[Strip | None] = []
+        self._frame_vp: Viewport | None = None
+        self._strip_style: VisualStyle | None = None
+        self._styles: dict[CellStyle, VisualStyle] = {}
+        self._stale = True  # the state changed since the frame was composed
+        self._update_pending = False
+        self.repainted: tuple[int, ...] | None = None  # the rows last repainted (None: all)
 
     # -- model -------------------------------------------------------------------------------
 
@@ -100,6 +151,8 @@ class MapView(Widget, can_focus=True):
         """Show a new copy of the map (None: no map held yet)."""
         new = grid if grid is not None else EMPTY_GRID
         old = self.grid
+        if (grid is not None) == self.has_map and _same_grid(new, old):
+            return  # (the session gives a new copy each time: mostly the same cells)
         geometry_changed = (new.resolution, new.origin_x, new.origin_y, new.grid.shape) != (
             old.resolution,
             old.origin_x,
@@ -115,14 +168,29 @@ class MapView(Widget, can_focus=True):
                 self.center = world_to_cell(new, *cell_to_world(old, *self.center))
         self.grid = new
         self.has_map = grid is not None
-        self.refresh()
+        self._changed()
 
-    def set_markers(self, markers: Sequence[Marker], highlights: Sequence[Highlight] = ()) -> None:
-        self.markers = tuple(markers)
-        self.highlights = tuple(highlights)
+    def set_markers(
+        self,
+        markers: Sequence[Marker],
+        highlights: Sequence[Highlight] = (),
+        thumbnails: Mapping[str, bytes] | None = None,
+    ) -> None:
+        """What the map shows over the grid; `thumbnails`: JPEG thumbnails by snapshot key."""
+        markers, highlights = tuple(markers), tuple(highlights)
+        if (
+            markers == self.markers
+            and highlights == self.highlights
+            and (thumbnails is None or thumbnails == self.thumbnail_data)
+        ):
+            return
+        self.markers = markers
+        self.highlights = highlights
+        if thumbnails is not None:
+            self.thumbnail_data = thumbnails
         if self.follow is not None:
             self._follow_now()
-        self.refresh()
+        self._changed()
 
     @property
     def cursor_world(self) -> tuple[float, float]:
@@ -134,13 +202,14 @@ class MapView(Widget, can_focus=True):
         """Put the cursor on world point ``(x, y)`` (and scroll it into view)."""
         self.cursor = world_to_cell(self.grid, x, y)
         self._reveal_cursor()
-        self.refresh()
+        self._changed()
 
     def viewport(self) -> Viewport:
         width, height = self.size.width, self.size.height
         if self.center is None:
             vp = fit_viewport(self.grid.grid.shape, width, height, self.mode)
-            self.center, self.zoom = (vp.center_gx, vp.center_gy), vp.zoom
+            if width and height:  # not laid out yet (a tab not shown): fit it once it is
+                self.center, self.zoom = (vp.center_gx, vp.center_gy), vp.zoom
             return vp
         return Viewport(self.center[0], self.center[1], width, height, self.zoom, self.mode)
 
@@ -169,23 +238,200 @@ class MapView(Widget, can_focus=True):
     # -- rendering ---------------------------------------------------------------------------
 
     def render(self) -> Text:
-        vp = self.viewport()
+        """The whole map as one `Text` (Textual paints it row by row: `render_line`)."""
+        rows = self._compose_lines(self.viewport())
+        return Text("\n").join(
+            Text(line, spans=spans, no_wrap=True, end="") for line, spans in rows
+        )
+
+    def _compose_lines(self, vp: Viewport) -> list[MapRow]:
+        """The map in `vp`, row by row."""
         if vp.width == 0 or vp.height == 0:
-            return Text("")
+            return []
         cursor = Cursor(*self.cursor) if self.cursor is not None else None
-        lines = compose_map(
+        highlights = self.highlights
+        picking = self.picking_region()
+        if picking is not None:
+            highlights = (*highlights, Highlight(*picking, style=PICKING_STYLE))
+        lines = compose_rows(
             render_grid(self.grid.grid, vp),
             vp,
             self.grid,
             self.markers,
-            self.highlights,
+            highlights,
             cursor,
             unicode=self.mode is MapMode.BRAILLE,
+            thumbnails=self.shown_thumbnails(vp),
         )
         if not self.has_map and lines:
-            hint = " no map yet "
-            lines[0] = Text(hint, style="dim italic", no_wrap=True, end="")
-        return Text("\n").join(lines)
+            lines[0] = (NO_MAP_HINT, [Span(0, len(NO_MAP_HINT), "dim italic")])
+        return lines
+
+    def refresh(
+        self, *regions: Region, repaint: bool = True, layout: bool = False,
+        recompose: bool = False,
+    ) -> Self:  # fmt: skip
+        """As `Widget.refresh`; a whole repaint (Textual's or a caller's) composes the map
+        again first, in case what it shows changed without `_changed`."""
+        if repaint and not regions:
+            self._stale = True
+        return super().refresh(*regions, repaint=repaint, layout=layout, recompose=recompose)
+
+    def _changed(self) -> None:
+        """What the map shows may have changed: compare and repaint once, after this event
+        (several changes in one event compose the map once)."""
+        self._stale = True
+        if not self._update_pending:
+            self._update_pending = True
+            self.call_next(self._update_frame)
+
+    def _update_frame(self) -> None:
+        """Compose the frame; repaint the rows that differ from the one shown (all of them
+        for a new viewport)."""
+        self._update_pending = False
+        if not self._stale:
+            return
+        changed = self._compose_frame()
+        if changed is None:
+            self.repainted = None
+            super().refresh()
+            return
+        if changed:
+            self.repainted = tuple(changed)
+        width = self.size.width
+        for y0, y1 in _runs(changed):
+            super().refresh(Region(0, y0, width, y1 - y0))
+
+    def _compose_frame(self) -> list[int] | None:
+        """Make the frame the current state's: the rows that changed, None for all of them
+        (a new viewport or no frame yet). Unchanged rows keep their Strips."""
+        vp = self.viewport()
+        lines = self._compose_lines(vp)
+        self._stale = False
+        old_vp, old = self._frame_vp, self._lines
+        self._frame_vp = vp
+        if old_vp != vp or len(old) != len(lines):
+            self._lines, self._strips = lines, [None] * len(lines)
+            return None
+        changed = [y for y, (a, b) in enumerate(zip(old, lines, strict=True)) if a != b]
+        for y in changed:
+            old[y] = lines[y]
+            self._strips[y] = None
+        return changed
+
+    def render_line(self, y: int) -> Strip:
+        """Row `y` of the frame as a Strip, converted once while the row stays the same."""
+        frame = self._frame_vp
+        if self._stale or frame is None or (frame.width, frame.height) != tuple(self.size):
+            # Painted before `_update_frame` ran (a whole repaint, a new size; the viewport's
+            # other parts change only through `_changed`): compose now; rows that changed but
+            # are not painted in this pass are repainted after it.
+            changed = self._compose_frame()
+            if changed is None:
+                self.repainted = None
+            elif changed:
+                width = self.size.width
+                regions = [Region(0, y0, width, y1 - y0) for y0, y1 in _runs(changed)]
+                self.call_later(super().refresh, *regions)
+        style = self.visual_style
+        if style != self._strip_style or self.text_selection is not None:
+            self._strips = [None] * len(self._lines)
+            self._strip_style = style if self.text_selection is None else None
+            self._styles.clear()  # (a new theme)
+        width = self.size.width
+        if not 0 <= y < len(self._lines):
+            return Strip.blank(width, style.rich_style)
+        strip = self._strips[y]
+        if strip is None:
+            line, spans = self._lines[y]
+            content_spans = [ContentSpan(a, b, self._content_style(s)) for a, b, s in spans]
+            # (as `Content.from_rich_text` would, with each style converted once)
+            content = Content(line, content_spans, strip_control_codes=False)
+            strips = Visual.to_strips(self, content, width, 1, style)
+            # (made as row 0: the offsets text selection reads are put right)
+            strip = (
+                strips[0].apply_offsets(0, y) if strips else Strip.blank(width, style.rich_style)
+            )
+            self._strips[y] = strip
+        return strip
+
+    def _content_style(self, style: CellStyle) -> VisualStyle:
+        """A rich style (or its text) as Textual's, converted once."""
+        converted = self._styles.get(style)
+        if converted is None:
+            if len(self._styles) >= STYLE_CACHE_SIZE:
+                self._styles.clear()
+            rich_style = self.app.console.get_style(style) if isinstance(style, str) else style
+            converted = VisualStyle.from_rich_style(rich_style, self.app.ansi_theme)
+            self._styles[style] = converted
+        return converted
+
+    def shown_thumbnails(self, vp: Viewport | None = None) -> dict[str, Thumbnail]:
+        """The thumbnails drawn now, by snapshot key: none unless they are on and the zoom
+        leaves room; those not decoded yet are sent to be (their glyphs are drawn meanwhile)."""
+        vp = self.viewport() if vp is None else vp
+        if not self.thumbnails_on or not self.thumbnail_data or not thumbnails_fit(vp):
+            return {}
+        shown: dict[str, Thumbnail] = {}
+        missing: dict[str, bytes] = {}
+        for m in self.markers:
+            data = self.thumbnail_data.get(m.key) if m.kind is MarkerKind.SNAPSHOT else None
+            if not data or place_marker(vp, self.grid, m) is None:
+                continue
+            known, thumb = self._thumbnails.lookup(m.key, data)
+            if thumb is not None:
+                shown[m.key] = thumb
+            elif not known and m.key not in self._decoding:
+                missing[m.key] = data
+        if missing:
+            self._decoding.update(missing)
+            self._decode(missing)
+        return shown
+
+    @work(thread=True, group="thumbnails", exit_on_error=False)
+    def _decode(self, wanted: dict[str, bytes]) -> None:
+        done = [(key, data, decode_thumbnail(data)) for key, data in wanted.items()]
+        self.app.call_from_thread(self._decoded, done)  # (the app ended meanwhile: no-op)
+
+    def _decoded(self, done: list[tuple[str, bytes, Thumbnail | None]]) -> None:
+        for key, data, thumb in done:
+            self._thumbnails.store(key, data, thumb)
+            self._decoding.discard(key)
+        self._changed()
+
+    def cursor_block(self) -> Block:
+        """The cells under the cursor's character (the view's centre when it has none)."""
+        vp = self.viewport()
+        cell = self.cursor if self.cursor is not None else self._center_cell()
+        at = cell_to_char(vp, *cell)
+        if at is None:
+            return (*cell, *cell)
+        return char_block(vp, *at)
+
+    def set_anchor(self, anchor: Block | None) -> None:
+        """Draw the region from `anchor` (a first corner's cells) to the cursor; None stops."""
+        self.anchor = anchor
+        self._changed()
+
+    def picking_region(self) -> Block | None:
+        """The cells from the anchor to the cursor's character, None when not picking."""
+        if self.anchor is None:
+            return None
+        a, b = self.anchor, self.cursor_block()
+        return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+    def markers_under(self, col: int, row: int) -> list[Marker]:
+        """What is drawn at character ``(col, row)``: the markers there (highest priority
+        first), then the snapshots whose glyph or thumbnail is there (wherever it moved)."""
+        vp = self.viewport()
+        unicode = self.mode is MapMode.BRAILLE
+        found = [
+            m for m in markers_at(vp, self.grid, self.markers, col, row)
+            if m.kind is not MarkerKind.SNAPSHOT
+        ]  # fmt: skip
+        thumbs = self.shown_thumbnails(vp)
+        found += snapshots_at(vp, self.grid, self.markers, col, row, thumbs, unicode)
+        return found
 
     # -- actions -----------------------------------------------------------------------------
 
@@ -194,37 +440,47 @@ class MapView(Widget, can_focus=True):
         if self.cursor is None:
             self.cursor = self._center_cell()
         at = cell_to_char(vp, *self.cursor)
-        if at is None:  # off view: start from the middle of the view
+        if at is None and vp.width and vp.height:  # off view: start from the middle of it
             self.cursor = self._center_cell()
         gx, gy = self.cursor
         self.cursor = (gx + dcol * vp.cell_w, gy - drow * vp.cell_h)
         self.follow = None
         self._reveal_cursor()
-        self.refresh()
+        self._changed()
         self.post_message(self.CursorMoved(self, *self.cursor_world))
 
     def action_pan(self, dcol: int, drow: int) -> None:
         self.follow = None
         self._set_viewport(pan(self.viewport(), dcol, drow))
-        self.refresh()
+        self._changed()
 
     def action_zoom(self, direction: int) -> None:
         vp = self.viewport()
         self._set_viewport(zoom_in(vp) if direction > 0 else zoom_out(vp))
         if self.cursor is not None:
             self._reveal_cursor()
-        self.refresh()
+        self._changed()
 
     def action_toggle_mode(self) -> None:
         vp = self.viewport()
         mode = MapMode.ASCII if self.mode is MapMode.BRAILLE else MapMode.BRAILLE
         self._set_viewport(replace(vp, mode=mode))
-        self.refresh()
+        self._changed()
+
+    def action_toggle_thumbnails(self) -> None:
+        self.thumbnails_on = not self.thumbnails_on
+        if not self.thumbnails_on:
+            self.notify("snapshot thumbnails off: t shows them", timeout=2)
+        elif thumbnails_fit(self.viewport()):
+            self.notify("snapshot thumbnails on", timeout=2)
+        else:
+            self.notify("snapshot thumbnails on: zoom in (+) to see them", timeout=2)
+        self._changed()
 
     def action_fit(self) -> None:
         self.center = None
         self.follow = None
-        self.refresh()
+        self._changed()
 
     def action_follow(self) -> None:
         """Follow the next robot on the map (after the last one: stop following)."""
@@ -245,7 +501,7 @@ class MapView(Widget, can_focus=True):
             self._follow_now()
         else:
             self.notify("not following a robot", timeout=2)
-        self.refresh()
+        self._changed()
 
     def select_point(self) -> tuple[float, float, int, int]:
         """The point under the cursor, ``(x, y, gx, gy)`` (the view's centre puts the cursor
@@ -254,7 +510,7 @@ class MapView(Widget, can_focus=True):
         if self.cursor is None:
             self.cursor = self._center_cell()
         x, y = self.cursor_world
-        self.refresh()
+        self._changed()
         return x, y, *self.cursor
 
     def action_select(self) -> None:
@@ -272,7 +528,7 @@ class MapView(Widget, can_focus=True):
         self.focus()
         self.cursor = char_to_cell(vp, offset.x, offset.y)
         self.follow = None
-        self.refresh()
+        self._changed()
         x, y = self.cursor_world
         self.post_message(self.CellSelected(self, x, y, *self.cursor))
 
@@ -285,4 +541,26 @@ class MapView(Widget, can_focus=True):
         self.action_zoom(-1)
 
     def on_resize(self, event: events.Resize) -> None:
-        self.refresh()
+        self._changed()
+
+
+def _same_grid(a: GridView, b: GridView) -> bool:
+    """The same geometry and cells (an array comparison: well under a millisecond for the
+    maps a team holds, against a few for composing the map)."""
+    return (a.resolution, a.origin_x, a.origin_y, a.tile_size) == (
+        b.resolution,
+        b.origin_x,
+        b.origin_y,
+        b.tile_size,
+    ) and (a.grid is b.grid or (a.grid.shape == b.grid.shape and np.array_equal(a.grid, b.grid)))
+
+
+def _runs(rows: Sequence[int]) -> list[tuple[int, int]]:
+    """Ascending `rows` as runs of consecutive rows ``(first, last + 1)``."""
+    runs: list[tuple[int, int]] = []
+    for y in rows:
+        if runs and runs[-1][1] == y:
+            runs[-1] = (runs[-1][0], y + 1)
+        else:
+            runs.append((y, y + 1))
+    return runs

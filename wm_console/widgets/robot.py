@@ -99,8 +99,12 @@ class RobotPanel(Static):
         lines = self._lines()
         if [line.markup for line in lines] == [line.markup for line in self.lines]:
             return
+        # The panel is as high as its lines (app.tcss): the layout of the screen is redone
+        # only when that may change (another number of lines, or a wrapped line changed);
+        # a new pose or progress is a repaint of the panel.
+        layout = height_key(lines) != height_key(self.lines)
         self.lines = lines
-        self.update(Group(*lines))
+        self.update(Group(*lines), layout=layout)
 
     def _lines(self) -> list[Text]:
         r = self.robot
@@ -137,6 +141,12 @@ class RobotPanel(Static):
         if ack.reason:
             shown.append(f" ({ack.reason})", style="dim")
         return [shown]
+
+
+def height_key(lines: list[Text]) -> tuple[object, ...]:
+    """What the panel's height depends on: its number of lines and the text of those that
+    wrap (the others are one line each)."""
+    return (len(lines), *(line.plain for line in lines if not line.no_wrap))
 
 
 def _line(*parts: tuple[str, str] | str) -> Text:

@@ -1,12 +1,15 @@
 """`StatusLine`: one line at the bottom of a role screen: what the console waits for (a point
 to pick on the map), the robot's acks, the result of the last action. Each message may be
 tagged with what it is about, so the screen can replace it when it stops being true (an alert
-"started" that was cleared since)."""
+"started" that was cleared since). A new message repaints the line only (never a layout of the
+screen); the same message again does nothing."""
 
 from __future__ import annotations
 
 from rich.text import Text
 from textual.widgets import Static
+
+KINDS = ("prompt", "ok", "warning", "error")  # their classes: ``-prompt``...; "info" has none
 
 
 class StatusLine(Static):
@@ -25,8 +28,7 @@ class StatusLine(Static):
             return
         self.message = message
         self.kind = kind
-        for name in ("-prompt", "-ok", "-warning", "-error"):
-            self.remove_class(name)
-        if kind != "info":
-            self.add_class(f"-{kind}")
-        self.update(Text(message, no_wrap=True, overflow="ellipsis"))
+        for name in KINDS:
+            self.set_class(kind == name, f"-{name}")
+        # one line whatever it says (app.tcss): a repaint of the line, no layout of the screen
+        self.update(Text(message, no_wrap=True, overflow="ellipsis"), layout=False)

@@ -21,7 +21,8 @@ What differs from an embedded node (`wmds.aio.Node`):
 * **Reads and writes are blocking HTTP requests** (`httpx.Client`). Never use a `RestStore`
   from the event loop that serves the same node's API: the request would wait for a loop it
   blocks. Attaching to another process (the console's case) is fine; a slow node stalls the
-  caller for at most `timeout` seconds.
+  caller for at most `timeout` seconds. `RestStore.blocking` says so to a caller that runs
+  such calls in a worker thread (the console's read model does).
 * **Contexts travel as tokens.** A read (`get`, a watch event) decodes the API's ``context``
   token into the entry's `read_context`, so ``entry.context`` is what that read saw, as with
   an embedded node; `put` and `delete` send a given `context` back as the ``WM-Context``
@@ -30,7 +31,8 @@ What differs from an embedded node (`wmds.aio.Node`):
   the node holds). The API exposes each version's value and dot but not its own context, so
   the `Record` objects built here have an empty `VersionVector` as context (`Record.rank`
   is not meaningful); `put` returns the record of the version it wrote (the answer's
-  ``written`` dot), even when the write left a conflict.
+  ``written`` dot), even when the write left a conflict; `put_entry` (and `delete_entry`)
+  also the item the answer holds, as a `get` right after the write would read it.
 * **Deleted keys read as absent**: the API answers 404 for a key whose versions are all
   tombstones, so `get` returns None for it (a write after it is then blind, unless given a
   context), and a blind `delete` of such a key returns None (a node's own
@@ -343,6 +345,8 @@ class RestStore:
     `token_how` ends the message of a refused token (how the user gives the right one).
     """
 
+    blocking = True  # every call is a blocking HTTP request: keep it off an event loop
+
     def __init__(
         self,
         node: str | os.PathLike[str],
@@ -360,8 +364,13 @@ class RestStore:
         self.backoff = backoff
         self.read_timeout = read_timeout
         self.headers = auth_headers(self.target.token)
+        # One TLS context for the client and every watch's: making one loads the CA bundle
+        # (about 50 ms), which each watch would otherwise do on its event loop's thread.
+        self.ssl_context = httpx.create_ssl_context()
         try:
-            self._http = httpx.Client(base_url=url, timeout=timeout, headers=self.headers)
+            self._http = httpx.Client(
+                base_url=url, timeout=timeout, headers=self.headers, verify=self.ssl_context
+            )
         except (httpx.InvalidURL, ValueError) as exc:
             raise RestStoreError(f"not a node URL: {url!r} ({exc})", url=url) from None
         self._info: dict[str, Any] | None = None
@@ -580,6 +589,14 @@ class RestTopic:
         With `context` (``get(key).context``) the write supersedes exactly the versions that
         read returned, and a version written meanwhile stays as a sibling (then ``get``
         shows both); without, it is blind and supersedes every version the node holds."""
+        return self.put_entry(key, value, context)[0]
+
+    def put_entry(
+        self, key: str, value: Value, context: VersionVector | None = None
+    ) -> tuple[Record, Entry | None]:
+        """`put`, with the item as the node answered it: every version it holds of `key`
+        after the write, with the context of that read (None when the answer left the
+        values out: they encode to more than the API sends inline)."""
         item = self.store.request(
             "PUT", self._path(key), body=to_json(value), headers=self._headers(key, context)
         )
@@ -593,23 +610,36 @@ class RestTopic:
         if item.get("value_omitted") and record.value is None and not record_is_tombstone(item):
             # A large value is not echoed back: the version written holds the value sent.
             record = Record(record.topic, record.key, value, record.dot, record.context)
-        return record
+        return record, self._answered(item)
 
     def delete(self, key: str, context: VersionVector | None = None) -> Record | None:
         """Write a tombstone for `key`: the tombstone written. With `context` it supersedes
         exactly what that read returned (a version written meanwhile stays live) and is
         written even if the node holds no version of `key`; without, it supersedes every
         version held, and None is returned when the node holds no live version."""
+        return self.delete_entry(key, context)[0]
+
+    def delete_entry(
+        self, key: str, context: VersionVector | None = None
+    ) -> tuple[Record | None, Entry | None]:
+        """`delete`, with the item as the node answered it (see `put_entry`); (None, None)
+        when nothing was written."""
         try:
             item = self.store.request(
                 "DELETE", self._path(key), headers=self._headers(key, context)
             )
         except RestStoreError as exc:
             if exc.status == 404 and not isinstance(exc, RestNotSubscribedError):
-                return None
+                return None, None
             raise
         self.store.remember_writers(item)
-        return self._decoded(lambda: written_record(item, tombstone=True))
+        record = self._decoded(lambda: written_record(item, tombstone=True))
+        return record, self._answered(item)
+
+    def _answered(self, item: dict[str, Any]) -> Entry | None:
+        if item.get("value_omitted"):
+            return None
+        return self._decoded(lambda: entry_from_json(item))
 
     def get(self, key: str) -> Entry | None:
         """Every version held of `key` (winner first), with the `context` of this read;
@@ -793,8 +823,9 @@ class RestWatch:
         assert self._connected is not None
         try:
             async with httpx.AsyncClient(
-                base_url=store.url, timeout=timeout, headers=store.headers
-            ) as http:
+                base_url=store.url, timeout=timeout, headers=store.headers,
+                verify=store.ssl_context,
+            ) as http:  # fmt: skip
                 while not self._closed:
                     try:
                         async with http.stream(

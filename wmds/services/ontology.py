@@ -94,7 +94,8 @@ AnnotationLabel = Literal["hazard", "blocked", "text"]
 class Schema(BaseModel):
     """Base of every value schema: strict types, no unknown fields, immutable."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # Built on first use (defer_build): a console imports every schema, and shows a few first.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, defer_build=True)
 
 
 # -- team, positions, alerts -------------------------------------------------------------------
