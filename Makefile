@@ -34,8 +34,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/lint-imports
 
+# Two workers, a test file each at a time (its fixtures and order kept): 1601 tests took 5:55
+# instead of 10:14 on this 2-core machine. `pytest` alone runs serially.
 pytest: $(STAMP)
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -n 2 --dist loadfile
 
 test: lint pytest
 
