@@ -118,7 +118,7 @@ ACTIONS: tuple[Action, ...] = (
     Action("tab('objects')", "Stored objects", "3", "show the stored objects", roles=COMMANDER),
     Action("tab('annotations')", "Annotations list", "4", "show the annotations",
            roles=COMMANDER),
-    # -- the commander and the analyst
+    # -- the commander's share of what the analyst does too
     Action("resolve", "Resolve conflict", "c", "the selected object's versions",
            permission="resolve_object", roles=COMMANDER),
     Action("annotate", "Annotate the map", "n", "a cell or region: hazard, blocked, text",
