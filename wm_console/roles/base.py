@@ -57,6 +57,7 @@ from wm_console.services import (
     PositionsChanged,
     RobotsChanged,
     SnapshotsChanged,
+    SnapshotView,
 )
 from wm_console.services.actions import ACTIONS, Action
 from wm_console.services.models import ConsoleRole
@@ -420,17 +421,18 @@ class RoleScreen(ConsoleScreen[None]):
         """Robot status panels."""
 
     def refresh_markers(self) -> None:
-        markers = list(self.markers())
+        shots = self.session.snapshots()
+        markers = list(self.markers(shots))
         annotations = annotation_highlights(self.session.annotations())  # beneath the markers
-        thumbnails = {shot.snapshot_id: shot.thumbnail for shot in self.session.snapshots()}
+        thumbnails = {shot.snapshot_id: shot.thumbnail for shot in shots}
         for view in self.query(MapView):
             view.set_markers(markers, annotations, thumbnails)
 
-    def markers(self) -> Iterable[Marker]:
+    def markers(self, shots: Iterable[SnapshotView]) -> Iterable[Marker]:
         session = self.session
         for poi in session.pois():
             yield Marker(MarkerKind.POI, poi.x, poi.y, label=str(poi.number), key=poi.poi_id)
-        for shot in session.snapshots():
+        for shot in shots:
             yield Marker(MarkerKind.SNAPSHOT, shot.pose.x, shot.pose.y, key=shot.snapshot_id)
         for obj in session.objects():
             if obj.x is None or obj.y is None:

@@ -21,7 +21,8 @@ from textual.containers import Vertical
 from textual.screen import ModalScreen
 from textual.widgets import Input, Static
 
-from wm_console.screens.common import KeyRelay, TypeAhead, relay_if_closed
+from wm_console.screens.common import KeyRelay, TypeAhead
+from wm_console.screens.prompts import PromptInput
 from wm_console.widgets.tables import LABEL_STYLES
 
 LABELS = ("hazard", "blocked", "text")
@@ -74,21 +75,6 @@ class LabelChoice(Static):
             start = end + 1
 
 
-class AnnotationText(Input):
-    """The text field: Enter answers the dialog from the field's own key queue (in order with
-    the characters before it); keys reaching it once the dialog closed are relayed."""
-
-    async def _on_key(self, event: events.Key) -> None:
-        if relay_if_closed(self, event):
-            return
-        if event.key == "enter":
-            event.stop()
-            event.prevent_default()  # not Input's binding, run later by the app
-            screen = self.screen
-            if isinstance(screen, AnnotationDialog):
-                screen.answer(self.value)
-
-
 class AnnotationDialog(KeyRelay, TypeAhead, ModalScreen[AnnotationInput | None]):
     """Label and text of an annotation of `where` (e.g. "region 12..20 x 40..44")."""
 
@@ -109,7 +95,7 @@ class AnnotationDialog(KeyRelay, TypeAhead, ModalScreen[AnnotationInput | None])
             yield Static(Text("Annotate the map", style="bold"), classes="dialog-title")
             yield Static(self.where, classes="dialog-detail")
             yield LabelChoice(self.label, id="annotation-label")
-            yield AnnotationText(
+            yield PromptInput(
                 placeholder="text (needed for a text label; a note otherwise)",
                 id="annotation-text",
             )

@@ -19,8 +19,9 @@ from wm_console.screens.common import KeyRelay, TypeAhead, relay_if_closed
 
 
 class PromptInput(Input):
-    """The prompt's field: Enter answers the prompt from the field's own key queue (in order
-    with the characters before it); keys reaching it once the prompt closed are relayed."""
+    """A dialog's one-line field: Enter answers the dialog (its ``answer(value)``) from the
+    field's own key queue (in order with the characters before it); keys reaching it once the
+    dialog closed are relayed."""
 
     async def _on_key(self, event: events.Key) -> None:
         if relay_if_closed(self, event):
@@ -28,9 +29,9 @@ class PromptInput(Input):
         if event.key == "enter":
             event.stop()
             event.prevent_default()  # not Input's binding, run later by the app
-            screen = self.screen
-            if isinstance(screen, TextPrompt):
-                screen.answer(self.value)
+            answer = getattr(self.screen, "answer", None)
+            if callable(answer):
+                answer(self.value)
 
 
 class TextPrompt(KeyRelay, TypeAhead, ModalScreen[str | None]):
