@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from wm_console.screens.prompts import AlertReasonDialog, PoiLabelDialog, TextPrompt
+from wm_console.widgets.prompt import ALERT_REASON, POI_LABEL, Prompt
 
 WAIT_S = 10.0  # an effect not on screen by then is a timeout (its sample: WAIT_S)
 HELP_TITLE = "Commander: keys"
@@ -194,7 +194,7 @@ class CommanderLoad:
     def dialog_trial(self) -> None:
         """r until the alert reason dialog; p (until its pick prompt), then Enter until the
         POI label dialog; each closed with Esc."""
-        self.press(self.dialog, "r alert", ("r",), lambda s: AlertReasonDialog.TITLE_TEXT in s)
+        self.press(self.dialog, "r alert", ("r",), lambda s: ALERT_REASON.title in s)
         self.close(None)
         self.driver.send("p")
         _, seen = self.driver.wait(lambda s: POI_PICK_PROMPT in status_line(s))
@@ -203,7 +203,7 @@ class CommanderLoad:
             self.recover()
             return
         self.press(self.dialog, "Enter POI label", ("Enter",),
-                   lambda s: PoiLabelDialog.TITLE_TEXT in s)  # fmt: skip
+                   lambda s: POI_LABEL.title in s)  # fmt: skip
         self.close(POI_CANCELLED)
 
     def close(self, status: str | None) -> None:
@@ -218,10 +218,10 @@ class CommanderLoad:
 
     def leaks_trial(self) -> None:
         """The POI label typed right after p, Enter; the alert reason right after r."""
-        self.leak_trial(("p", "Enter"), LEAK_LABEL, PoiLabelDialog, POI_CANCELLED)
-        self.leak_trial(("r",), LEAK_REASON, AlertReasonDialog, None)
+        self.leak_trial(("p", "Enter"), LEAK_LABEL, POI_LABEL, POI_CANCELLED)
+        self.leak_trial(("r",), LEAK_REASON, ALERT_REASON, None)
 
-    def leak_trial(self, keys: tuple[str, ...], text: str, dialog: type[TextPrompt],
+    def leak_trial(self, keys: tuple[str, ...], text: str, dialog: Prompt,
                    cancelled: str | None) -> None:  # fmt: skip
         """`keys` (opening `dialog`) and `text` in one send-keys call: what landed in the
         field, and what the screen beneath did. After Esc the status line says `cancelled`
@@ -231,10 +231,10 @@ class CommanderLoad:
         self.driver.send(*keys, text)
         self.leak_trials += 1
         self.typed += len(text)
-        screen, seen = self.driver.wait(lambda s: dialog.TITLE_TEXT in s)
+        screen, seen = self.driver.wait(lambda s: dialog.title in s)
         shown = ""
         if seen is not None:
-            shown, screen = self.settled_field(dialog.PLACEHOLDER, text)
+            shown, screen = self.settled_field(dialog.placeholder, text)
         missing = len(text) - landed(text, shown)
         expected = status_before if cancelled is None else cancelled
 

@@ -22,12 +22,17 @@ from textual.app import App
 from textual.binding import Binding, BindingType
 from textual.driver import Driver
 
-from wm_console.hangup import EXIT_GRACE, ExitGuard, driver_class_for
+from wm_console.driver import driver_class_for
+from wm_console.hangup import EXIT_GRACE, ExitGuard
+from wm_console.rendering import preload
 from wm_console.roles import SCREENS
 from wm_console.services import ConsoleSession
 from wm_console.widgets.events import WorldChanged
 
 EXIT_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+# After the first screen, what drawing the first map needs is imported in a thread (numpy: a
+# pause of 0.15-0.2 s of the screen when the first map came, imported then).
+PRELOAD_S = 0.5
 
 
 class ConsoleApp(App[int]):
@@ -65,6 +70,10 @@ class ConsoleApp(App[int]):
         self.add_mode(self.role, lambda: screen_class(self.session))
         await self.switch_mode(self.role)
         self.pump_changes()
+        self.set_timer(PRELOAD_S, self._preload)
+
+    def _preload(self) -> None:
+        self.run_worker(preload, thread=True, group="preload", exit_on_error=False)
 
     def _install_guard(self) -> None:
         wanted = self._handle_signals

@@ -243,7 +243,7 @@ class HangupDriver(LinuxDriver):
                     if fd == stop:
                         return
                     if events & _GONE:
-                        self._terminal_gone(output=fd == output or _same_tty(fd, output))
+                        self._terminal_gone(output=fd == output or same_tty(fd, output))
                         return
                     poller.unregister(fd)  # POLLNVAL: closed, nothing more to learn from it
         finally:
@@ -271,7 +271,7 @@ class HangupDriver(LinuxDriver):
                 self._loop.call_soon_threadsafe(self._app.exit, HANGUP_CODE)
 
 
-def _same_tty(a: int, b: int) -> bool:
+def same_tty(a: int, b: int) -> bool:
     """Whether file descriptors `a` and `b` are the same terminal."""
     try:
         first, second = os.fstat(a), os.fstat(b)
@@ -283,7 +283,7 @@ def _same_tty(a: int, b: int) -> bool:
 
 def _quiet_terminal_fds(fd: int) -> None:
     """Point stdout and stderr, where they are the terminal of `fd`, at /dev/null."""
-    targets = [target for target in (1, 2) if _same_tty(target, fd)]
+    targets = [target for target in (1, 2) if same_tty(target, fd)]
     if not targets:
         return
     try:
@@ -296,9 +296,3 @@ def _quiet_terminal_fds(fd: int) -> None:
                 os.dup2(null, target)
     finally:
         os.close(null)
-
-
-def driver_class_for(driver_class: type) -> type:
-    """`HangupDriver` in place of Textual's Linux driver; any other driver (headless, web,
-    Windows, one chosen through TEXTUAL_DRIVER) as it is."""
-    return HangupDriver if driver_class is LinuxDriver else driver_class

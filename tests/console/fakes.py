@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import itertools
 from collections.abc import Iterator
+from typing import Any
 
 from PIL import Image, ImageDraw
 
@@ -205,4 +206,36 @@ def team_content(store: FakeStore) -> dict[str, str]:
     return ids
 
 
-__all__ = ["FakeStore", "fixed_clock", "sync", "team_content"]
+def asking(app: Any) -> str | None:
+    """The kind of the question open in the role screen's prompt panel (None: none open)."""
+    from wm_console.widgets.prompt import PromptPanel
+
+    panels = app.screen.query(PromptPanel)
+    prompt = panels.first().prompt if panels else None
+    return None if prompt is None else prompt.kind
+
+
+def prompt_field(app: Any) -> Any:
+    """The field of the role screen's prompt panel."""
+    from wm_console.widgets.prompt import PromptField
+
+    return app.screen.query_one(PromptField)
+
+
+def help_shown(app: Any) -> Any:
+    """The role screen's help panel if it is open, else None."""
+    from wm_console.widgets.help import HelpPanel
+
+    panels = app.screen.query(HelpPanel)
+    return panels.first() if panels and panels.first().is_open else None
+
+
+__all__ = [
+    "FakeStore",
+    "asking",
+    "fixed_clock",
+    "help_shown",
+    "prompt_field",
+    "sync",
+    "team_content",
+]

@@ -9,11 +9,10 @@ from typing import Any
 
 import pytest
 
-from tests.console.fakes import FakeStore
+from tests.console.fakes import FakeStore, help_shown
 from wm_console.app import ConsoleApp
 from wm_console.roles import AnalystScreen, CommanderScreen, OperatorScreen
 from wm_console.roles.base import RoleCommands, RoleScreen
-from wm_console.screens.help import HelpScreen
 from wm_console.services import ActionRefused, ConsoleSession
 from wm_console.services.actions import ACTIONS, PERMISSIONS, actions_for
 from wm_console.services.models import ROLES
@@ -96,7 +95,7 @@ async def test_help_and_palette_list_every_action_of_the_role(role: str) -> None
         titles = [text for text, _, _ in palette._actions()]
         assert titles == [f"{a.title} ({a.key})" for a in actions_for(role)]
         await pilot.press("question_mark")
-        help_screen = app.screen
-        assert isinstance(help_screen, HelpScreen)
+        help_screen = help_shown(app)
+        assert help_screen is not None
         for action in actions_for(role):
             assert (action.key, f"{action.title}: {action.help}") in help_screen.keys

@@ -26,7 +26,7 @@ from textual.widgets import TabbedContent
 
 from tests.aio.conftest import MakeNode, Net, node_config
 from tests.api.conftest import AUTH, TOKEN
-from tests.console.fakes import FakeStore, sync, team_content
+from tests.console.fakes import FakeStore, help_shown, sync, team_content
 from tests.console.test_app import SIZE, status, until
 from tests.console.test_feedback import burst, commander_app, typed
 from tests.console.test_session import other_net
@@ -36,7 +36,6 @@ from wm_console.rendering.annotations import AnnotationStyles
 from wm_console.rendering.grid import cell_to_char, char_block
 from wm_console.roles import AnalystScreen, CommanderScreen, OperatorScreen
 from wm_console.screens.annotations import AnnotationDialog
-from wm_console.screens.help import HelpScreen
 from wm_console.services import (
     ActionFailed,
     ActionRefused,
@@ -433,5 +432,6 @@ async def test_every_roles_map_draws_annotations_and_lists_the_keys() -> None:
     async with app.run_test(size=SIZE) as pilot:
         await pilot.pause()
         await pilot.press("question_mark")
-        assert isinstance(app.screen, HelpScreen)
-        assert ("n", "Annotate the map: a cell or region: hazard, blocked, text") in app.screen.keys
+        shown = help_shown(app)
+        assert shown is not None
+        assert ("n", "Annotate the map: a cell or region: hazard, blocked, text") in shown.keys

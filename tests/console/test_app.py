@@ -21,11 +21,18 @@ from textual.pilot import Pilot
 from textual.widgets import Checkbox, Input, TextArea
 
 from tests.aio.conftest import MakeNode
-from tests.console.fakes import FakeStore, fixed_clock, sync, team_content
+from tests.console.fakes import (
+    FakeStore,
+    asking,
+    fixed_clock,
+    help_shown,
+    prompt_field,
+    sync,
+    team_content,
+)
 from wm_console.app import ConsoleApp
 from wm_console.roles import AnalystScreen, CommanderScreen, OperatorScreen
 from wm_console.screens.objects import ConflictView, ObjectEditor
-from wm_console.screens.prompts import AlertReasonDialog, HeadingDialog, PoiLabelDialog
 from wm_console.screens.snapshot import SnapshotViewer
 from wm_console.services import ConsoleSession
 from wm_console.widgets.indicator import OperationIndicator
@@ -84,7 +91,7 @@ async def test_commander_actions_write_the_store_and_show(make_node: MakeNode) -
         assert indicator.has_class("-running")
 
         await pilot.press("p", "right", "right", "enter")
-        assert isinstance(app.screen, PoiLabelDialog)
+        assert asking(app) == "poi-label"
         await type_text(pilot, "door")
         await pilot.press("enter")
         (poi,) = world.pois().values()
@@ -115,7 +122,7 @@ async def test_commander_actions_write_the_store_and_show(make_node: MakeNode) -
         await until(pilot, lambda: app.screen.query_one(ObjectsTable).row_count == 1)
 
         await pilot.press("r")
-        assert isinstance(app.screen, AlertReasonDialog)
+        assert asking(app) == "alert-reason"
         await type_text(pilot, "smoke")
         await pilot.press("enter")
         alert = world.alerts().get(node.node_id)
@@ -184,8 +191,8 @@ async def test_operator_actions_command_the_robot(make_node: MakeNode) -> None:
             await until(pilot, lambda: robot.velocity(rid).linear == 0.0)  # type: ignore[union-attr]
 
             await pilot.press("i", "enter")
-            assert isinstance(app.screen, HeadingDialog)
-            app.screen.query_one(Input).value = "90"
+            assert asking(app) == "heading"
+            prompt_field(app).value = "90"
             await pilot.press("enter")
             await until(pilot, lambda: robot.command(rid).kind == "initial_pose")  # type: ignore[union-attr]
             command = robot.command(rid)
@@ -270,9 +277,9 @@ async def test_refused_actions_are_notifications_not_tracebacks(make_node: MakeN
     async with app.run_test(size=(80, 24)) as pilot:
         await pilot.press("e")  # no object yet
         await pilot.press("question_mark")
-        assert type(app.screen).__name__ == "HelpScreen"
+        assert help_shown(app) is not None
         await pilot.press("escape", "R")
-        assert isinstance(app.screen, AnalystScreen)
+        assert isinstance(app.screen, AnalystScreen) and help_shown(app) is None
 
 
 def test_role_keys_are_listed_in_the_palette() -> None:

@@ -29,14 +29,11 @@ from textual.app import App, ComposeResult
 from textual.widgets import Input
 
 from tests.aio.conftest import MakeNode
-from tests.console.fakes import FakeStore, sync, team_content
+from tests.console.fakes import FakeStore, asking, help_shown, prompt_field, sync, team_content
 from tests.console.test_app import status, until
 from wm_console.app import ConsoleApp
 from wm_console.roles import AnalystScreen, CommanderScreen, OperatorScreen, RoleScreen
-from wm_console.roles import commander as commander_module
-from wm_console.screens.help import HelpScreen
 from wm_console.screens.objects import ObjectEditor
-from wm_console.screens.prompts import PoiLabelDialog
 from wm_console.screens.snapshot import SnapshotViewer
 from wm_console.services import (
     PERMISSIONS,
@@ -95,17 +92,13 @@ def said(screen: RoleScreen) -> str:
 
 
 def field(app: App[Any]) -> str:
+    """The text of the question asked (the prompt panel), else of the screen's first field."""
+    if asking(app) is not None:
+        return str(prompt_field(app).value)
     return app.screen.query_one(Input).value
 
 
 # -- input goes where it is meant ------------------------------------------------------------
-
-
-class SlowLabelDialog(PoiLabelDialog):
-    """The label dialog of a loaded machine: mounting it takes 0.3 s (the keys arrive first)."""
-
-    async def on_mount(self) -> None:
-        await asyncio.sleep(0.3)
 
 
 @pytest.mark.parametrize("how", ["press", "burst", "loaded"])
@@ -124,8 +117,7 @@ async def test_a_label_typed_right_after_enter_lands_in_the_dialog(
         if how == "press":
             await pilot.press(*keys)  # no pause between the keys
         else:
-            if how == "loaded":  # the dialog mounts slowly, the screen beneath is busy
-                monkeypatch.setattr(commander_module, "PoiLabelDialog", SlowLabelDialog)
+            if how == "loaded":  # the screen is busy: the keys wait behind its work
                 handle = CommanderScreen.world_changed
 
                 def busy(self: CommanderScreen, notice: Any) -> None:
@@ -136,7 +128,7 @@ async def test_a_label_typed_right_after_enter_lands_in_the_dialog(
                 for _ in range(10):
                     screen.post_message(WorldChanged(NodesChanged()))
             burst(app, keys)
-        await until(pilot, lambda: isinstance(app.screen, PoiLabelDialog) and field(app))
+        await until(pilot, lambda: asking(app) == "poi-label" and field(app))
         await pilot.pause(0.2)
         assert field(app) == "corridor east"
         operation = world.operation()
@@ -144,7 +136,7 @@ async def test_a_label_typed_right_after_enter_lands_in_the_dialog(
         assert set(world.alerts()) == {"op-1"}  # "r" raised no alert of this console's
         assert screen.map_view.mode.value == "braille"  # nor did any map key act
         await pilot.press("enter")
-        await until(pilot, lambda: app.screen is screen)
+        await until(pilot, lambda: asking(app) is None)
         (poi,) = (p for p in world.pois().values() if p.label not in ("door", "stairs"))
         assert poi.label == "corridor east" and (poi.x, poi.y) == pytest.approx(point)
         assert "designated" in status(app)
@@ -237,11 +229,11 @@ async def test_esc_in_the_poi_label_dialog_ends_the_pick() -> None:
         await pilot.press("p")
         assert screen.picking == "poi" and "move the cursor" in said(screen)
         await pilot.press("enter")
-        assert isinstance(app.screen, PoiLabelDialog)
+        assert asking(app) == "poi-label"
         assert "type its label" in said(screen)  # the pick prompt is gone with the pick
         await pilot.press("escape")
         await pilot.pause(0.1)
-        assert app.screen is screen and screen.picking is None
+        assert asking(app) is None and screen.picking is None
         assert said(screen) == "no POI designated (Esc)"
         await pilot.press("p")
         await pilot.pause(0.2)
@@ -251,10 +243,9 @@ async def test_esc_in_the_poi_label_dialog_ends_the_pick() -> None:
 
         # a dialog's answer handled after the next pick began says nothing over its prompt
         await pilot.press("p", "enter")
-        dialog = app.screen
-        assert isinstance(dialog, PoiLabelDialog)
-        dialog.dismiss(None)
-        screen.start_pick("poi")  # before the dismissal's callback runs
+        assert asking(app) == "poi-label"
+        screen.start_pick("poi")  # another pick began before the answer came
+        screen.prompt.cancel()
         await pilot.pause(0.2)
         assert screen.picking == "poi" and said(screen).startswith("Designate POI: move")
 
@@ -484,8 +475,8 @@ async def test_explore_is_in_the_operators_permissions_help_footer_and_palette()
         footer = "".join(str(widget.render()) for widget in app.screen.query("FooterKey"))
         assert "Explore" in footer
         await pilot.press("question_mark")
-        help_screen = app.screen
-        assert isinstance(help_screen, HelpScreen)
+        help_screen = help_shown(app)
+        assert help_screen is not None
         assert ("e", "Explore: the mapper explores until driven or stopped") in help_screen.keys
         await pilot.press("escape", "ctrl+p")
         await pilot.press(*typed("Explore"))

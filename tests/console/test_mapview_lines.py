@@ -14,7 +14,8 @@ from textual.strip import Strip
 from textual.visual import Visual, visualize
 
 from tests.console.test_app import until
-from wm_console.rendering.overlay import Highlight, Marker, MarkerKind, place_marker
+from wm_console.rendering.grid import MapMode, render_grid
+from wm_console.rendering.overlay import Highlight, Marker, MarkerKind, compose_rows, place_marker
 from wm_console.services import GridView
 from wm_console.widgets.mapview import MapView
 
@@ -149,3 +150,59 @@ async def test_the_rows_painted_are_those_textual_makes_of_the_whole_map() -> No
         )
         assert painted(view) == whole
         assert "\x07" not in "".join(s.text for s in painted(view))  # (a control character)
+
+
+async def test_the_blank_map_before_any_is_held_is_the_unknown_grid_drawn() -> None:
+    """Before a map is held, with nothing over it, the widget draws blank rows made without
+    numpy (the console's first screen does not import it: tests/console/test_startup.py);
+    they are the rows of the unknown grid drawn as soon as something is over it (a marker
+    out of view: nothing of it shows), in braille and in ASCII."""
+    app = MapApp()
+    async with app.run_test(size=SIZE) as pilot:
+        view = app.query_one(MapView)
+        view.focus()
+        for keys in ([], ["b"]):  # braille, then ASCII
+            await pilot.press(*keys)
+            view.set_markers([])
+            await pilot.pause()
+            blank = painted(view)
+            assert "no map yet" in blank[0].text
+            view.set_markers([Marker(MarkerKind.MAPPER, 500.0, 500.0, key="far")])
+            await pilot.pause()
+            assert painted(view) == blank, keys
+
+
+async def test_the_map_drawn_is_kept_while_only_markers_move_and_redone_for_a_new_map() -> None:
+    """A robot moving recomposes the markers over the map drawn before (not the map: most of
+    composing a frame); a new copy of the map with other cells, or a new view, is drawn anew."""
+    app = MapApp()
+    async with app.run_test(size=SIZE) as pilot:
+        view = app.query_one(MapView)
+        view.set_grid(room())
+        robot = Marker(MarkerKind.MAPPER, 1.0, 1.0, heading=0.5, key="r1")
+        view.set_markers([robot])
+        await pilot.pause()
+
+        def expected() -> list[tuple[str, list[object]]]:
+            vp = view.viewport()
+            fresh = compose_rows(
+                render_grid(view.grid.grid, vp), vp, view.grid, view.markers,
+                unicode=vp.mode is MapMode.BRAILLE,
+            )  # fmt: skip
+            return [(line, list(spans)) for line, spans in fresh]
+
+        kept = view._drawn
+        view.set_markers([Marker(MarkerKind.MAPPER, 3.0, 2.5, heading=1.0, key="r1")])
+        await pilot.pause()
+        assert view._drawn is kept  # the map itself was not drawn again
+        assert view._lines == expected()
+
+        walled = room().grid.copy()
+        walled[20, 5:55] = 100  # a new wall across the room
+        view.set_grid(GridView(walled, 0.1, 0.0, 0.0, 16))
+        await pilot.pause()
+        assert view._drawn is not kept
+        assert view._lines == expected()
+        await pilot.press("b")  # a new view (ASCII): drawn anew too
+        await pilot.pause()
+        assert view._lines == expected()

@@ -26,11 +26,13 @@ from wm_console.rendering.grid import (
     pan,
     pool_max,
     render_grid,
+    unknown_lines,
     world_to_cell,
     world_to_char,
     zoom_in,
     zoom_out,
 )
+from wm_console.rendering.overlay import compose_rows
 from wmds.services.grid import GridMeta
 
 # Standard braille dot bits, [dot row top..bottom][dot column left, right].
@@ -212,6 +214,17 @@ viewports = st.builds(
     zoom=st.integers(1, 16),
     mode=st.sampled_from(list(MapMode)),
 )
+
+
+@given(viewports)
+def test_unknown_lines_are_what_an_unknown_grid_renders(vp: Viewport) -> None:
+    """The blank map a console draws before it holds one, without numpy, is the one
+    `render_grid` and `compose_rows` make of the unknown grid (on it and beyond it)."""
+    unknown = np.full((200, 200), -1, dtype=np.int8)
+    render = render_grid(unknown, vp)
+    assert unknown_lines(vp) == render.lines
+    rows = compose_rows(render, vp, Geo(0.1, -10.0, -10.0))
+    assert rows == [(line, []) for line in unknown_lines(vp)]
 
 
 @given(viewports, st.data())

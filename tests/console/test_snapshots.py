@@ -88,6 +88,14 @@ def test_help_at_80x24(snap_compare: Any) -> None:
     assert snap_compare(app, terminal_size=(80, 24), run_before=keys("question_mark"))
 
 
+def test_alert_reason_prompt_at_80x24(snap_compare: Any) -> None:
+    """The question over the map (a panel, not a screen): the map and the lists stay as they
+    were around it, what is typed is in its field."""
+    app = app_for("operator", with_object=True)
+    run_before = keys("r", "s", "m", "o", "k", "e")
+    assert snap_compare(app, terminal_size=(80, 24), run_before=run_before)
+
+
 @pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
 def test_snapshot_viewer(snap_compare: Any, size: tuple[int, int]) -> None:
     assert snap_compare(app_for("commander"), terminal_size=size, run_before=keys("2", "v"))

@@ -243,7 +243,12 @@ class Driver:
             }
         if what == "screen":
             status = screen.query_one(StatusLine)
-            return {"screen": type(self.app.screen).__name__, "status": status.message}
+            asking = screen.prompt.prompt
+            return {
+                "screen": type(self.app.screen).__name__,
+                "prompt": None if asking is None else asking.kind,  # a question open on it
+                "status": status.message,
+            }
         if what == "editor":
             editor = self.app.screen
             if not isinstance(editor, ObjectEditor):

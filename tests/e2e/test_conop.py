@@ -373,7 +373,7 @@ class Conop:
         for point, label in ((POI_A, "door"), (POI_B, "barrels")):
             self.sc.press("p")
             pick_on_map(self.sc, point)
-            assert self.sc.query("screen")["screen"] == "PoiLabelDialog", "step 4: no label prompt"
+            assert self.sc.query("screen")["prompt"] == "poi-label", "step 4: no label prompt"
             self.sc.type(label)
             self.sc.press("enter")
         got = see(

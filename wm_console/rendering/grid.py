@@ -18,7 +18,8 @@ block is occupied (>= threshold) when any cell is occupied and known when any ce
 
 Rendering returns a `MapRender` (plain lines plus one `CellKind` per character); `map_lines`
 styles it as rich `Text` lines. Overlays (markers, cursor, highlights) live in
-`wm_console.rendering.overlay`. Nothing here imports Textual.
+`wm_console.rendering.overlay`. Nothing here imports Textual. numpy is imported when a grid is
+first rendered, not with this module: a console's first screen shows no map (issue 14).
 """
 
 from __future__ import annotations
@@ -27,11 +28,16 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum, StrEnum
-from typing import Final, Protocol
+from functools import cache
+from typing import TYPE_CHECKING, Final, Protocol
 
-import numpy as np
-import numpy.typing as npt
 from rich.text import Span, Text
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
+    Grid = npt.NDArray[np.int8]
 
 __all__ = [
     "ASCII_GLYPHS",
@@ -58,13 +64,12 @@ __all__ = [
     "pool_max",
     "render_grid",
     "run_spans",
+    "unknown_lines",
     "world_to_cell",
     "world_to_char",
     "zoom_in",
     "zoom_out",
 ]
-
-Grid = npt.NDArray[np.int8]
 
 BRAILLE_BASE: Final = 0x2800
 DEFAULT_THRESHOLD: Final = 65
@@ -73,7 +78,7 @@ ZOOM_MAX: Final = 64
 UNKNOWN: Final = -1
 
 # Bit of each braille dot, indexed [dot row 0..3 (top to bottom), dot column 0..1].
-_BRAILLE_BITS: Final = np.array([[0x01, 0x08], [0x02, 0x10], [0x04, 0x20], [0x40, 0x80]], np.uint32)
+_BRAILLE_BITS: Final = ((0x01, 0x08), (0x02, 0x10), (0x04, 0x20), (0x40, 0x80))
 
 
 class MapMode(StrEnum):
@@ -292,6 +297,8 @@ def _covers(vp: Viewport, rows: int, cols: int) -> bool:
 
 def _window(grid: Grid, gx0: int, gy0: int, cols: int, rows: int) -> Grid:
     """Cells ``[gy0, gy0+rows) x [gx0, gx0+cols)`` of the grid, unknown where outside it."""
+    import numpy as np
+
     h, w = grid.shape
     if gx0 >= 0 and gy0 >= 0 and gx0 + cols <= w and gy0 + rows <= h:
         return grid[gy0 : gy0 + rows, gx0 : gx0 + cols]
@@ -306,6 +313,8 @@ def _window(grid: Grid, gx0: int, gy0: int, cols: int, rows: int) -> Grid:
 def pool_max(cells: npt.NDArray[np.int8], fy: int, fx: int | None = None) -> npt.NDArray[np.int8]:
     """Max pooling of ``fy`` x ``fx`` blocks (``fx`` defaults to ``fy``); the sides must be
     multiples of the block. Strided maxima: much faster than ``reshape(...).max`` for int8."""
+    import numpy as np
+
     fx = fy if fx is None else fx
     out = cells[0::fy]
     for i in range(1, fy):
@@ -318,6 +327,8 @@ def pool_max(cells: npt.NDArray[np.int8], fy: int, fx: int | None = None) -> npt
 
 def _view_dots(grid: Grid, vp: Viewport) -> npt.NDArray[np.int8]:
     """One value per dot of the view, row 0 the top (north) row: the max of its cells."""
+    import numpy as np
+
     if grid.ndim != 2:
         raise ValueError(f"grid must be 2-D, got shape {grid.shape}")
     z = vp.zoom
@@ -352,6 +363,8 @@ class MapRender:
 
 def _decode_rows(codes: npt.NDArray[np.uint32]) -> tuple[str, ...]:
     """Rows of code points to strings (one decode for the whole block)."""
+    import numpy as np
+
     rows, cols = codes.shape
     if rows == 0 or cols == 0:
         return ("",) * rows
@@ -359,10 +372,14 @@ def _decode_rows(codes: npt.NDArray[np.uint32]) -> tuple[str, ...]:
     return tuple(text[r * cols : (r + 1) * cols] for r in range(rows))
 
 
-_ASCII_TABLE: Final = np.array(
-    [ord(ASCII_GLYPHS[k]) for k in (CellKind.UNKNOWN, CellKind.FREE, CellKind.OCCUPIED)],
-    np.uint32,
-)
+@cache
+def _ascii_table() -> npt.NDArray[np.uint32]:
+    import numpy as np
+
+    return np.array(
+        [ord(ASCII_GLYPHS[k]) for k in (CellKind.UNKNOWN, CellKind.FREE, CellKind.OCCUPIED)],
+        np.uint32,
+    )
 
 
 def render_grid(grid: Grid, vp: Viewport, threshold: int = DEFAULT_THRESHOLD) -> MapRender:
@@ -372,6 +389,8 @@ def render_grid(grid: Grid, vp: Viewport, threshold: int = DEFAULT_THRESHOLD) ->
     under the character is occupied, ``.`` when some are known and none occupied, space when all
     are unknown. A character's `CellKind` is computed the same way in both modes.
     """
+    import numpy as np
+
     if vp.width == 0 or vp.height == 0:
         return MapRender(("",) * vp.height, np.zeros((vp.height, vp.width), np.uint8))
     dots = _view_dots(grid, vp)  # (height*dots_y, width*dots_x)
@@ -382,11 +401,18 @@ def render_grid(grid: Grid, vp: Viewport, threshold: int = DEFAULT_THRESHOLD) ->
         bits = np.zeros(kinds.shape, np.uint32)
         for r in range(4):
             for c in range(2):
-                bits |= occ[r::4, c::2].astype(np.uint32) * _BRAILLE_BITS[r, c]
+                bits |= occ[r::4, c::2].astype(np.uint32) * np.uint32(_BRAILLE_BITS[r][c])
         codes = bits + np.uint32(BRAILLE_BASE)
     else:
-        codes = _ASCII_TABLE[kinds]
+        codes = _ascii_table()[kinds]
     return MapRender(_decode_rows(codes), kinds)
+
+
+def unknown_lines(vp: Viewport) -> tuple[str, ...]:
+    """The lines `render_grid` draws for a view of unknown cells only (all of the view: no
+    numpy needed). Their `CellKind` is `CellKind.UNKNOWN` throughout."""
+    blank = chr(BRAILLE_BASE) if vp.mode is MapMode.BRAILLE else ASCII_GLYPHS[CellKind.UNKNOWN]
+    return (blank * vp.width,) * vp.height
 
 
 @dataclass(frozen=True, slots=True)
@@ -420,6 +446,8 @@ class MapStyles:
 def run_spans(kinds: npt.NDArray[np.uint8], styles: Sequence[str]) -> list[list[Span]]:
     """Per row, spans of the runs of equal value in ``kinds`` styled ``styles[value]``; runs
     whose style is empty are left out. Run boundaries are found for all rows at once."""
+    import numpy as np
+
     rows, cols = kinds.shape
     spans: list[list[Span]] = [[] for _ in range(rows)]
     if rows == 0 or cols == 0:

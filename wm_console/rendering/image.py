@@ -7,7 +7,8 @@ Terminal characters are about twice as tall as wide, so such pixels are square: 
 resized with its aspect ratio kept to fit ``width`` x ``2*height`` pixels (upscaled too unless
 ``upscale=False``). Transparent images are composited over ``background`` first. Runs of equal
 colour pairs share one span or segment. Output is rich `Text` lines or rich `Segment` lines
-(for a widget's ``render_line``). No Textual here.
+(for a widget's ``render_line``). No Textual here; numpy is imported when an image is first
+drawn.
 
 ASCII: the image, fitted the same way, is sampled one grey value per character (its height
 halved to keep the aspect) and mapped onto a brightness ramp (space = dark).
@@ -16,16 +17,18 @@ halved to keep the aspect) and mapped onto a brightness ramp (space = dark).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
-import numpy as np
-import numpy.typing as npt
 from PIL import Image
 from rich.color import Color, ColorType
 from rich.color_triplet import ColorTriplet
 from rich.segment import Segment
 from rich.style import Style
 from rich.text import Span, Text
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 __all__ = [
     "ASCII_RAMP",
@@ -91,12 +94,16 @@ class _Run:
 
 
 def _packed(pixels: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
+    import numpy as np
+
     p = pixels.astype(np.int64)
     return (p[..., 0] << 16) | (p[..., 1] << 8) | p[..., 2]
 
 
 def _runs(image: Image.Image) -> list[list[_Run]]:
     """Per character row, runs of equal (upper, lower) packed colours."""
+    import numpy as np
+
     px = np.asarray(image, dtype=np.uint8)
     h, w = px.shape[:2]
     rows = (h + 1) // 2
@@ -231,6 +238,8 @@ def ascii_lines(
     if grey.size != (w, rows):
         shrink = w <= grey.width and rows <= grey.height
         grey = grey.resize((w, rows), Image.Resampling.BOX if shrink else Image.Resampling.BILINEAR)
+    import numpy as np
+
     values = np.asarray(grey, dtype=np.uint16)
     if invert:
         values = 255 - values

@@ -33,7 +33,8 @@ so its glyph would cover theirs). The rule, applied after every other marker is 
 
 Every glyph is one terminal cell wide. The Unicode set uses a few East Asian "ambiguous" width
 symbols (star, arrows, diamond) that some CJK-locale terminals draw double wide: pass
-``unicode=False`` for the pure ASCII set there (and with the ASCII map mode). No Textual here.
+``unicode=False`` for the pure ASCII set there (and with the ASCII map mode). No Textual here;
+numpy only once a map is drawn (as `wm_console.rendering.grid`).
 """
 
 from __future__ import annotations
@@ -42,10 +43,8 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
-import numpy as np
-import numpy.typing as npt
 from rich.style import Style
 from rich.text import Span, Text
 
@@ -61,6 +60,10 @@ from wm_console.rendering.grid import (
     world_to_cell,
 )
 
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
 __all__ = [
     "ASCII_MARKER_GLYPHS",
     "MARKER_GLYPHS",
@@ -75,6 +78,7 @@ __all__ = [
     "compose_map",
     "compose_rows",
     "heading_arrow",
+    "map_spans",
     "markers_at",
     "place_marker",
     "place_snapshots",
@@ -495,6 +499,8 @@ def _hatch(
 ) -> str:  # fmt: skip
     """`line` with each run's character on its characters that show no occupied cell (its
     style over the whole run: a wall there keeps its glyph, in the hatch's colour)."""
+    import numpy as np
+
     codes = np.frombuffer(line.encode("utf-32-le"), dtype="<u4").copy()
     for c0, c1, char, style in runs:
         segment = codes[c0:c1]
@@ -524,6 +530,13 @@ def compose_map(
     return [Text(line, spans=spans, no_wrap=True, end="") for line, spans in rows]
 
 
+def map_spans(render: MapRender, styles: MapStyles | None = None) -> list[list[Span]]:
+    """Per row, the spans of the map itself (free and occupied runs) that `compose_rows`
+    puts beneath the overlays."""
+    st = styles or MapStyles()
+    return run_spans(render.kinds, (st.unknown, st.free, st.occupied))
+
+
 def compose_rows(
     render: MapRender,
     vp: Viewport,
@@ -534,16 +547,19 @@ def compose_rows(
     styles: MapStyles | None = None,
     unicode: bool = True,
     thumbnails: Mapping[str, Thumbnail] | None = None,
+    base_spans: Sequence[Sequence[Span]] | None = None,
 ) -> list[MapRow]:
     """As `compose_map`, each row as its text and spans (making `Text`s of rows that did not
     change is most of the cost of composing the map: a caller that keeps the rows it drew
-    makes them only for the rows that changed)."""
+    makes them only for the rows that changed). `base_spans`: the map's own spans, as
+    `map_spans` gives them for `render` and `styles`, from a caller that keeps them while
+    the map and the view stay (only markers moved): not made again."""
     if (render.height, render.width) != (vp.height, vp.width):
         raise ValueError(
             f"render is {render.width}x{render.height}, viewport {vp.width}x{vp.height}"
         )
     st = styles or MapStyles()
-    base = run_spans(render.kinds, (st.unknown, st.free, st.occupied))
+    base = map_spans(render, st) if base_spans is None else base_spans
     extra, fills = _highlight_spans(vp, highlights, st, unicode)
 
     cells, taken, snapshots = _place_others(vp, geometry, markers, st, unicode)
@@ -569,7 +585,7 @@ def compose_rows(
     cursor_at = cell_to_char(vp, cursor.gx, cursor.gy) if cursor is not None else None
     lines: list[MapRow] = []
     for r, line in enumerate(render.lines):
-        spans = base[r] + extra[r]
+        spans = [*base[r], *extra[r]]
         hatch = fills.get(r)
         if hatch:
             line = _hatch(line, render.kinds[r], hatch, spans)

@@ -10,11 +10,13 @@ Keys are handled in the order they are typed, and those typed while a dialog ope
 dialog, never to this screen. Every key of a role screen and of its widgets (the map, the
 lists) is a priority binding: the app runs it when it reads the key, before it reads the next
 (a key that bubbles up from the focused widget, Textual's default, would be handled after keys
-typed later). A key that opens a dialog pushes it at once (Enter on the map or on a list too:
-`action_choose` does synchronously what the widgets' `CellSelected` / `Chosen` messages would
-do later), so the next key finds the dialog on top; the dialog takes the characters typed
-before its field had the focus (`TypeAhead`), and hands back the keys typed right after it
-closed (`KeyRelay`).
+typed later). The one-line questions and the help are panels over this screen, composed once
+(`PromptPanel`, `HelpPanel`): a key that opens one shows it and gives it the focus at once, and
+while one is open this screen's keys and clicks do nothing (`check_action`, `covered`). The
+other dialogs are screens pushed at once (Enter on the map or on a list too: `action_choose`
+does synchronously what the widgets' `CellSelected` / `Chosen` messages would do later); they
+take the characters typed before their field had the focus (`TypeAhead`), and hand back the
+keys typed right after they closed (`KeyRelay`).
 
 Changes arrive as `WorldChanged` messages; map and positions are redrawn at most every
 `REDRAW_S` (high-rate updates are coalesced), everything else at once.
@@ -29,6 +31,7 @@ from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 from rich.text import Text
+from textual import events
 from textual.actions import SkipAction
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
@@ -41,8 +44,6 @@ from wm_console.leaks import release_render_caches
 from wm_console.rendering.annotations import annotation_highlights
 from wm_console.rendering.overlay import Marker, MarkerKind
 from wm_console.screens.common import ConsoleScreen
-from wm_console.screens.help import HelpScreen
-from wm_console.screens.prompts import AlertReasonDialog
 from wm_console.services import (
     ActionError,
     AlertsChanged,
@@ -63,13 +64,16 @@ from wm_console.services.actions import ACTIONS, Action
 from wm_console.services.models import ConsoleRole
 from wm_console.widgets.events import WorldChanged
 from wm_console.widgets.footer import ConsoleFooter
+from wm_console.widgets.help import HelpPanel
 from wm_console.widgets.indicator import OperationIndicator
 from wm_console.widgets.mapview import MapView
+from wm_console.widgets.prompt import ALERT_REASON, Answer, Prompt, PromptPanel
 from wm_console.widgets.status import StatusLine
 from wm_console.widgets.tables import ModelTable, NodeList
 from wmds.core.errors import WmdsError
 
 T = TypeVar("T")
+W = TypeVar("W", bound=Widget)
 REDRAW_S = 0.3  # map and markers are redrawn at most this often
 TROUBLE_EVERY_S = 5.0  # a failing store is reported at most this often
 
@@ -140,10 +144,15 @@ class RoleScreen(ConsoleScreen[None]):
         self._dirty: set[type[Notice]] = set()
         self._redraw_pending = False
         self._trouble_at = -math.inf
+        self._widgets: dict[type[Widget], tuple[Widget, ...]] = {}  # (`widgets_of`)
 
     # -- layout ------------------------------------------------------------------------------
 
     def compose(self) -> ComposeResult:
+        # The panels first: Textual numbers the painting order from the last child, so showing
+        # or hiding a panel composed last would renumber (and repaint) every widget before it.
+        yield PromptPanel(id="prompt")
+        yield HelpPanel()
         with Horizontal(id="topbar"):
             yield OperationIndicator(id="operation")
             yield Static(id="identity")
@@ -161,6 +170,28 @@ class RoleScreen(ConsoleScreen[None]):
             self.say(self.ready_text(), about="ready")
         except WmdsError as exc:
             self.store_trouble(exc)
+
+    # -- questions -----------------------------------------------------------------------------
+
+    @property
+    def prompt(self) -> PromptPanel:
+        return self.query_one(PromptPanel)
+
+    def ask(self, prompt: Prompt, answer: Answer, detail: str = "", value: str = "") -> None:
+        """Ask `prompt` in the panel over this screen (`PromptPanel`); `answer` gets the text,
+        or None on Esc. Until it answers, this screen's keys and clicks do nothing."""
+        self.prompt.ask(prompt, answer, detail, value)
+
+    def covered(self) -> bool:
+        """A panel is open over the screen (a question, the help): its keys are the panel's."""
+        return self.prompt.is_open or self.query_one(HelpPanel).is_open
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        return not self.covered()  # a key typed while a panel is open is the panel's
+
+    def on_descendant_focus(self, event: events.DescendantFocus) -> None:
+        self.prompt.keep_focus(event.widget)
+        self.query_one(HelpPanel).keep_focus(event.widget)
 
     def on_screen_resume(self) -> None:
         release_render_caches()  # a dialog above closed: nothing of it may stay (wm_console.leaks)
@@ -251,6 +282,8 @@ class RoleScreen(ConsoleScreen[None]):
 
     def on_map_view_cell_selected(self, event: MapView.CellSelected) -> None:
         event.stop()
+        if self.covered():
+            return  # a click on the map while a panel is open
         self.map_point_chosen(event.map_view, event.x, event.y, event.gx, event.gy)
 
     def map_point_chosen(self, view: MapView, x: float, y: float, gx: int, gy: int) -> None:
@@ -273,6 +306,8 @@ class RoleScreen(ConsoleScreen[None]):
 
     def on_model_table_chosen(self, event: ModelTable.Chosen) -> None:
         event.stop()
+        if self.covered():
+            return
         self.row_chosen(event.table, event.key)
 
     def row_chosen(self, table: ModelTable, key: str) -> None:
@@ -300,7 +335,7 @@ class RoleScreen(ConsoleScreen[None]):
                 self.say(message, "ok", about="alert")
                 self.refresh_nodes()
 
-        self.app.push_screen(AlertReasonDialog(), reason_given)
+        self.ask(ALERT_REASON, reason_given)
 
     def action_clear_alert(self) -> None:
         self.act(self.session.clear_own_alert, "your alert is cleared")
@@ -308,7 +343,7 @@ class RoleScreen(ConsoleScreen[None]):
 
     def action_help(self) -> None:
         keys = [(a.key, f"{a.title}: {a.help}") for a in self.role_actions()]
-        self.app.push_screen(HelpScreen(f"{self.ROLE_TITLE}: keys", keys))
+        self.query_one(HelpPanel).open(f"{self.ROLE_TITLE}: keys", keys)
 
     # -- changes -----------------------------------------------------------------------------
 
@@ -400,18 +435,28 @@ class RoleScreen(ConsoleScreen[None]):
         for identity in self.query("#identity").results(Static):
             identity.update(text)
 
+    def widgets_of(self, kind: type[W]) -> tuple[W, ...]:
+        """The screen's widgets of `kind`, found once (a query walks the whole screen: about
+        0.7 ms, several times a second on a live map); a role composes them once."""
+        found = self._widgets.get(kind)
+        if found is None:
+            found = tuple(self.query(kind).results(kind))
+            if found:
+                self._widgets[kind] = found
+        return found  # type: ignore[return-value]
+
     def refresh_trust(self) -> None:
         """The node view's title: whose records the node believes (development mode: none)."""
         trust = self.session.trust()
-        for table in self.query(NodeList):
+        for table in self.widgets_of(NodeList):
             table.show_trust(trust)
 
     def refresh_nodes(self) -> None:
-        for table in self.query(NodeList):
+        for table in self.widgets_of(NodeList):
             table.show(self.session.nodes())
 
     def refresh_map(self) -> None:
-        for view in self.query(MapView):
+        for view in self.widgets_of(MapView):
             view.set_grid(self.session.grid())
 
     def refresh_panels(self) -> None:
@@ -425,7 +470,7 @@ class RoleScreen(ConsoleScreen[None]):
         markers = list(self.markers(shots))
         annotations = annotation_highlights(self.session.annotations())  # beneath the markers
         thumbnails = {shot.snapshot_id: shot.thumbnail for shot in shots}
-        for view in self.query(MapView):
+        for view in self.widgets_of(MapView):
             view.set_markers(markers, annotations, thumbnails)
 
     def markers(self, shots: Iterable[SnapshotView]) -> Iterable[Marker]:

@@ -35,7 +35,6 @@ from wm_console.rendering.overlay import MarkerKind
 from wm_console.roles.base import RoleScreen, role_bindings
 from wm_console.screens.annotations import AnnotationDialog, AnnotationInput
 from wm_console.screens.objects import ConflictView, ObjectEdit, ObjectEditor
-from wm_console.screens.prompts import PoiLabelDialog
 from wm_console.screens.snapshot import SnapshotViewer
 from wm_console.services import (
     ActionError,
@@ -49,6 +48,7 @@ from wm_console.services import (
 )
 from wm_console.services.actions import Action, actions_for
 from wm_console.widgets.mapview import MapView
+from wm_console.widgets.prompt import POI_LABEL
 from wm_console.widgets.tables import (
     AnnotationList,
     ModelTable,
@@ -403,7 +403,7 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
                 self.refresh_pois()
                 self.refresh_markers()
 
-        self.app.push_screen(PoiLabelDialog(f"at ({x:.1f}, {y:.1f})"), label_given)
+        self.ask(POI_LABEL, label_given, f"at ({x:.1f}, {y:.1f})")
 
     def action_remove_selected(self) -> None:
         """Delete: the annotation selected when the annotations are shown, else the POI."""

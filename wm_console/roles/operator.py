@@ -25,7 +25,6 @@ from textual.containers import Horizontal, Vertical
 from textual.timer import Timer
 
 from wm_console.roles.base import RoleScreen, role_bindings
-from wm_console.screens.prompts import HeadingDialog
 from wm_console.services import (
     CommandView,
     ConsoleSession,
@@ -36,6 +35,7 @@ from wm_console.services import (
 )
 from wm_console.services.actions import Action, actions_for
 from wm_console.widgets.mapview import MapView
+from wm_console.widgets.prompt import HEADING
 from wm_console.widgets.robot import RobotPanel, ack_sentence, command_title
 from wm_console.widgets.tables import ModelTable, NodeList, PoiList
 
@@ -232,4 +232,4 @@ class OperatorScreen(RoleScreen):
             rad = math.radians(degrees)
             self.sent(self.act(lambda: self.session.set_initial_pose(None, x, y, rad)))
 
-        self.app.push_screen(HeadingDialog(f"at ({x:.1f}, {y:.1f})", default), heading_given)
+        self.ask(HEADING, heading_given, f"at ({x:.1f}, {y:.1f})", default)

@@ -11,7 +11,9 @@ from typing import Any, ClassVar, TypeVar
 
 from textual import events, work
 from textual.css.query import NoMatches
+from textual.reactive import Reactive
 from textual.screen import ModalScreen, Screen
+from textual.widget import Widget
 from textual.widgets import Input
 
 from wm_console.services import ConsoleSession, OperationChanged, OperationView
@@ -51,6 +53,10 @@ class ConsoleScreen(IndicatorMixin, Screen[R]):
 
     HORIZONTAL_BREAKPOINTS: ClassVar[list[tuple[int, str]] | None] = WIDTHS
     VERTICAL_BREAKPOINTS: ClassVar[list[tuple[int, str]] | None] = HEIGHTS
+    # Textual's `Screen.focused` repaints the whole terminal on every focus change (a question
+    # asked, Tab): tens of kilobytes and milliseconds on a loaded machine. What a change of
+    # focus changes on screen is repainted anyway: the styles of the widgets it concerns.
+    focused: Reactive[Widget | None] = Reactive(None, repaint=False)
 
     def on_mount(self) -> None:
         self.refresh_indicator()

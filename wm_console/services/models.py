@@ -19,12 +19,13 @@ input or things not held here; both are `ActionError`, whose message is meant fo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
-
-import numpy as np
-import numpy.typing as npt
+from typing import TYPE_CHECKING, Literal
 
 from wmds.core.vclock import EMPTY, VersionVector
+
+if TYPE_CHECKING:  # (numpy is imported once a map is held, not with the console's first screen)
+    import numpy as np
+    import numpy.typing as npt
 
 ConsoleRole = Literal["commander", "operator", "analyst"]
 ROLES: tuple[ConsoleRole, ...] = ("commander", "operator", "analyst")

@@ -57,8 +57,6 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
 from typing import Any, Protocol, TypeVar
 
-import numpy as np
-
 from wm_console.services.actions import PERMISSIONS
 from wm_console.services.models import (
     ROLES,
@@ -1229,7 +1227,7 @@ def _coverage(grid: Any, x: float, y: float) -> float:
     window = grid.data[max(0, gy - r) : gy + r + 1, max(0, gx - r) : gx + r + 1]
     if window.size == 0:
         return 0.0
-    return float(np.count_nonzero(window != -1)) / float(window.size)
+    return float((window != -1).sum()) / float(window.size)
 
 
 def _snapshot_view(shot: Snapshot, writer: Callable[[str], WriterView]) -> SnapshotView:

@@ -19,9 +19,38 @@ _WATCHERS = "__watchers"  # where `textual.reactive._watch` keeps an object's wa
 
 
 class ConsoleFooter(Footer):
+    """Also composes its keys again only when what it shows changed (Textual's recomposes them
+    whenever the focus moves), and keeps them while the focus is in a modal panel (a question
+    asked over the screen: its keys are the panel's)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._shown: tuple[object, ...] | None = None  # what the last composition showed
+
     async def recompose(self) -> None:
+        if not self.is_attached or self.in_modal_panel():
+            return
+        shown = self.keys_shown()
+        if shown == self._shown:
+            return
+        self._shown = shown
         self.drop_dead_watchers()
         await super().recompose()
+
+    def in_modal_panel(self) -> bool:
+        screen = self.screen
+        focused = screen.focused
+        if focused is None:
+            return False
+        return any(node.is_modal for node in focused.ancestors_with_self if node is not screen)
+
+    def keys_shown(self) -> tuple[object, ...]:
+        palette = self.app.COMMAND_PALETTE_BINDING
+        return tuple(
+            (key, binding.description, binding.action, enabled, tooltip)
+            for key, (_, binding, enabled, tooltip) in self.screen.active_bindings.items()
+            if binding.show or key == palette
+        )
 
     def drop_dead_watchers(self) -> None:
         """Forget the watchers of widgets that have left the DOM."""

@@ -15,15 +15,19 @@ as a frame; after a change the new frame is compared with the one shown, row by 
 spans), and only the rows that differ are converted to `Strip`s and repainted; the others keep
 their Strips. A new viewport (resize, zoom, pan, mode, fit) repaints the whole widget. Markers
 or a map equal to those shown change nothing.
+
+Before any map is held, and while nothing is drawn over it, the view is blank rows made without
+numpy (`unknown_lines`): the console's first screen does not import it (issue 14); the first
+map, marker or cursor does (`empty_grid`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
+from functools import cache
 from typing import Self
 
-import numpy as np
 from rich.text import Span, Text
 from textual import events, work
 from textual.binding import Binding, BindingType
@@ -38,6 +42,7 @@ from textual.widget import Widget
 
 from wm_console.rendering.grid import (
     MapMode,
+    MapRender,
     Viewport,
     cell_to_char,
     cell_to_world,
@@ -48,6 +53,7 @@ from wm_console.rendering.grid import (
     fit_viewport,
     pan,
     render_grid,
+    unknown_lines,
     world_to_cell,
     zoom_in,
     zoom_out,
@@ -61,6 +67,7 @@ from wm_console.rendering.overlay import (
     MarkerKind,
     Thumbnail,
     compose_rows,
+    map_spans,
     markers_at,
     place_marker,
     snapshots_at,
@@ -70,11 +77,21 @@ from wm_console.services import GridView
 
 ROBOT_KINDS = (MarkerKind.MAPPER, MarkerKind.SURVEYOR, MarkerKind.ROBOT)
 # Before any map is held: 20 m x 20 m of unknown around the origin, so points can be picked.
-EMPTY_GRID = GridView(np.full((200, 200), -1, dtype=np.int8), 0.1, -10.0, -10.0, 16)
+EMPTY_SHAPE = (200, 200)
 PICKING_STYLE = "on #005f87"  # the region being picked, from its first corner to the cursor
 NO_MAP_HINT = " no map yet "
 STYLE_CACHE_SIZE = 4096  # converted styles kept (thumbnails bring one or two per pixel pair)
 Block = tuple[int, int, int, int]  # cells gx0, gy0, gx1, gy1 (inclusive)
+
+
+@cache
+def empty_grid() -> GridView:
+    """The unknown grid shown before any map is held (made, with numpy, when first needed)."""
+    import numpy as np
+
+    cells = np.full(EMPTY_SHAPE, -1, dtype=np.int8)
+    cells.flags.writeable = False
+    return GridView(cells, 0.1, -10.0, -10.0, 16)
 
 
 class MapView(Widget, can_focus=True):
@@ -120,7 +137,7 @@ class MapView(Widget, can_focus=True):
 
     def __init__(self, *, id: str | None = None, classes: str | None = None) -> None:
         super().__init__(id=id, classes=classes)
-        self.grid: GridView = EMPTY_GRID
+        self._grid: GridView | None = None  # None: no map held (`empty_grid` is shown)
         self.has_map = False
         self.markers: tuple[Marker, ...] = ()
         self.highlights: tuple[Highlight, ...] = ()
@@ -143,13 +160,27 @@ class MapView(Widget, can_focus=True):
         self._styles: dict[CellStyle, VisualStyle] = {}
         self._stale = True  # the state changed since the frame was composed
         self._update_pending = False
+        # The map drawn for a grid and view, with its spans, kept while only the overlays
+        # change (a robot moving): (grid, viewport, render, spans).
+        self._drawn: tuple[GridView, Viewport, MapRender, list[list[Span]]] | None = None
         self.repainted: tuple[int, ...] | None = None  # the rows last repainted (None: all)
 
     # -- model -------------------------------------------------------------------------------
 
+    @property
+    def grid(self) -> GridView:
+        """The map shown (`empty_grid` before any is held)."""
+        return self._grid if self._grid is not None else empty_grid()
+
+    def _shape(self) -> tuple[int, int]:
+        shape = self._grid.grid.shape if self._grid is not None else EMPTY_SHAPE
+        return int(shape[0]), int(shape[1])
+
     def set_grid(self, grid: GridView | None) -> None:
         """Show a new copy of the map (None: no map held yet)."""
-        new = grid if grid is not None else EMPTY_GRID
+        if grid is None and not self.has_map:
+            return
+        new = grid if grid is not None else empty_grid()
         old = self.grid
         if (grid is not None) == self.has_map and _same_grid(new, old):
             return  # (the session gives a new copy each time: mostly the same cells)
@@ -162,11 +193,12 @@ class MapView(Widget, can_focus=True):
         if geometry_changed:
             if self.cursor is not None:
                 self.cursor = world_to_cell(new, *cell_to_world(old, *self.cursor))
-            if old is EMPTY_GRID or new is EMPTY_GRID or new.resolution != old.resolution:
+            empty = empty_grid()
+            if old is empty or new is empty or new.resolution != old.resolution:
                 self.center = None  # fit the (new) map at the next render
             elif self.center is not None:  # the map grew: keep the view where it was
                 self.center = world_to_cell(new, *cell_to_world(old, *self.center))
-        self.grid = new
+        self._grid = grid
         self.has_map = grid is not None
         self._changed()
 
@@ -207,7 +239,7 @@ class MapView(Widget, can_focus=True):
     def viewport(self) -> Viewport:
         width, height = self.size.width, self.size.height
         if self.center is None:
-            vp = fit_viewport(self.grid.grid.shape, width, height, self.mode)
+            vp = fit_viewport(self._shape(), width, height, self.mode)
             if width and height:  # not laid out yet (a tab not shown): fit it once it is
                 self.center, self.zoom = (vp.center_gx, vp.center_gy), vp.zoom
             return vp
@@ -253,19 +285,33 @@ class MapView(Widget, can_focus=True):
         picking = self.picking_region()
         if picking is not None:
             highlights = (*highlights, Highlight(*picking, style=PICKING_STYLE))
-        lines = compose_rows(
-            render_grid(self.grid.grid, vp),
+        lines: list[MapRow]
+        if not self.has_map and not self.markers and not highlights and cursor is None:
+            lines = [(line, []) for line in unknown_lines(vp)]  # what compose_rows gives
+        else:
+            lines = self._compose_rows(vp, highlights, cursor)
+        if not self.has_map and lines:
+            lines[0] = (NO_MAP_HINT, [Span(0, len(NO_MAP_HINT), "dim italic")])
+        return lines
+
+    def _compose_rows(
+        self, vp: Viewport, highlights: Sequence[Highlight], cursor: Cursor | None
+    ) -> list[MapRow]:
+        grid, drawn = self.grid, self._drawn
+        if drawn is None or drawn[0] is not grid or drawn[1] != vp:
+            render = render_grid(grid.grid, vp)
+            drawn = self._drawn = (grid, vp, render, map_spans(render))
+        return compose_rows(
+            drawn[2],
             vp,
-            self.grid,
+            grid,
             self.markers,
             highlights,
             cursor,
             unicode=self.mode is MapMode.BRAILLE,
             thumbnails=self.shown_thumbnails(vp),
+            base_spans=drawn[3],
         )
-        if not self.has_map and lines:
-            lines[0] = (NO_MAP_HINT, [Span(0, len(NO_MAP_HINT), "dim italic")])
-        return lines
 
     def refresh(
         self, *regions: Region, repaint: bool = True, layout: bool = False,
@@ -276,6 +322,22 @@ class MapView(Widget, can_focus=True):
         if repaint and not regions:
             self._stale = True
         return super().refresh(*regions, repaint=repaint, layout=layout, recompose=recompose)
+
+    # Textual's `Widget` repaints a widget whole when it gains or loses the focus (a question
+    # asked over the map: 14 kB to the terminal, twice). Nothing the map draws depends on the
+    # focus; its border does, a style, which Textual repaints when it changes. These do what
+    # Widget's handlers do, but that repaint.
+    def _on_focus(self, event: events.Focus) -> None:
+        event.prevent_default()  # (not Widget's handler)
+        self.has_focus = True
+        if self.parent is not None:
+            self.parent.post_message(events.DescendantFocus(self))
+
+    def _on_blur(self, event: events.Blur) -> None:
+        event.prevent_default()
+        self.has_focus = False
+        if self.parent is not None:
+            self.parent.post_message(events.DescendantBlur(self))
 
     def _changed(self) -> None:
         """What the map shows may have changed: compare and repaint once, after this event
@@ -547,6 +609,8 @@ class MapView(Widget, can_focus=True):
 def _same_grid(a: GridView, b: GridView) -> bool:
     """The same geometry and cells (an array comparison: well under a millisecond for the
     maps a team holds, against a few for composing the map)."""
+    import numpy as np
+
     return (a.resolution, a.origin_x, a.origin_y, a.tile_size) == (
         b.resolution,
         b.origin_x,

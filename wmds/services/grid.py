@@ -23,6 +23,9 @@ its grid from the tile records it holds; tiles of the old layout not yet replace
 misplaced for a moment (replication does not order records), and are overwritten as the new
 ones arrive, so every node converges to the publisher's grid. Growth therefore costs one full
 republish (a few kB per explored tile); it is rare. One publisher per ``map`` topic is assumed.
+
+numpy is imported with the first grid, not with this module (a console's first screen, with no
+map yet, does without it).
 """
 
 from __future__ import annotations
@@ -35,10 +38,7 @@ import re
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, Final
-
-import numpy as np
-import numpy.typing as npt
+from typing import TYPE_CHECKING, Any, Final
 
 from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
@@ -62,7 +62,11 @@ FRAME_MAX: Final = 64
 
 _TILE_KEY = re.compile(r"/tiles/(0|[1-9][0-9]{0,5})/(0|[1-9][0-9]{0,5})")
 
-Grid = npt.NDArray[np.int8]
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
+    Grid = npt.NDArray[np.int8]
 TileIndex = tuple[int, int]  # (tx, ty)
 
 
@@ -190,6 +194,8 @@ class OccupancyGrid:
     """A grid's meta and cells: ``data[gy, gx]`` int8, -1 unknown, 0..100 occupancy."""
 
     def __init__(self, meta: GridMeta, data: npt.ArrayLike | None = None) -> None:
+        import numpy as np
+
         shape = (meta.height, meta.width)
         if data is None:
             array = np.full(shape, UNKNOWN, dtype=np.int8)
@@ -245,12 +251,14 @@ class OccupancyGrid:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, OccupancyGrid):
             return NotImplemented
+        import numpy as np
+
         return self.meta == other.meta and np.array_equal(self.data, other.data)
 
     __hash__ = None  # type: ignore[assignment]
 
     def __repr__(self) -> str:
-        known = int(np.count_nonzero(self.data != UNKNOWN))
+        known = int((self.data != UNKNOWN).sum())
         return f"OccupancyGrid({self.meta.width}x{self.meta.height}, {known} known)"
 
 
@@ -261,6 +269,8 @@ def _extent(current: int, needed: int, step: int) -> int:
 
 def tiles_where(meta: GridMeta, mask: npt.NDArray[np.bool_]) -> list[TileIndex]:
     """Indices (tx, ty) of the tiles holding any True cell of `mask` (shape of the grid)."""
+    import numpy as np
+
     size = meta.tile_size
     padded = np.zeros((meta.tiles_y * size, meta.tiles_x * size), dtype=bool)
     padded[: meta.height, : meta.width] = mask
@@ -368,6 +378,8 @@ class GridPublisher:
         self._topic = topic_of(store, TOPIC)
         self._period = 1.0 / max_rate_hz
         self._codec = default_codec() if codec is None else codec
+        import numpy as np
+
         encode_tile(np.zeros((1, 1), np.int8), self._codec)  # unknown codec: fail now
         self._clock = clock
         self._last_flush = -math.inf
@@ -432,7 +444,7 @@ class GridPublisher:
 
     def _write(self, grid: OccupancyGrid) -> list[TileIndex]:
         meta = grid.meta
-        if grid.data.shape != (meta.height, meta.width) or grid.data.dtype != np.int8:
+        if grid.data.shape != (meta.height, meta.width) or grid.data.dtype != "int8":
             raise GridError("grid data must be int8 of the meta's height x width")
         if grid.data.min() < UNKNOWN or grid.data.max() > OCCUPIED_MAX:
             raise GridError("grid cells must be -1 (unknown) or 0..100: not published")

@@ -21,7 +21,8 @@ A tile is a 2-D int8 (or uint8) numpy array, stored as its row-major bytes, comp
 before inflating anything (a zstd frame must declare its content size; zlib output is capped),
 and raises `TileCodecError` with a readable reason for any bad input. Codec objects are kept
 per thread (zstandard compressors must not be shared by concurrent threads); the dictionary
-file is read once, on first use.
+file is read once, on first use, and numpy is imported with the first tile (not at import: a
+console with no map yet does without it).
 """
 
 from __future__ import annotations
@@ -33,10 +34,7 @@ import threading
 import zlib
 from importlib import resources
 from types import ModuleType
-from typing import Any, Final
-
-import numpy as np
-import numpy.typing as npt
+from typing import TYPE_CHECKING, Any, Final
 
 try:  # the fallback codec keeps the grid working where zstandard is not installed
     import zstandard as _zstd_module
@@ -112,11 +110,17 @@ def _dictionary() -> bytes | None:
     return _load_dictionary()
 
 
-Tile = npt.NDArray[np.int8] | npt.NDArray[np.uint8]
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
+    Tile = npt.NDArray[np.int8] | npt.NDArray[np.uint8]
 
 
 def encode_tile(tile: Tile, codec: str | None = None) -> bytes:
     """The compressed row-major bytes of a 2-D int8/uint8 tile in `codec` (default: best)."""
+    import numpy as np
+
     codec = default_codec() if codec is None else codec
     if not isinstance(tile, np.ndarray) or tile.ndim != 2:
         raise TileCodecError("a tile must be a 2-D numpy array")
@@ -139,9 +143,12 @@ def decode_tile(
     data: object,
     rows: object,
     cols: object,
-    dtype: type[np.int8] | type[np.uint8] = np.int8,
+    dtype: type[np.int8] | type[np.uint8] | None = None,
 ) -> Tile:
-    """The `rows` x `cols` tile compressed in `data`; `TileCodecError` if anything is off."""
+    """The `rows` x `cols` tile compressed in `data` (int8 unless `dtype` says uint8);
+    `TileCodecError` if anything is off."""
+    import numpy as np
+
     if not isinstance(data, bytes | bytearray | memoryview):
         raise TileCodecError(f"tile data must be bytes, not {type(data).__name__}")
     for name, size in (("rows", rows), ("cols", cols)):
@@ -162,7 +169,7 @@ def decode_tile(
         raise TileCodecError(f"unknown tile codec {codec!r} (known: {', '.join(CODECS)})")
     if len(raw) != cells:
         raise TileCodecError(f"tile data holds {len(raw)} cells, expected {rows} x {cols}")
-    return np.frombuffer(raw, dtype=dtype).reshape(rows, cols).copy()
+    return np.frombuffer(raw, dtype=np.int8 if dtype is None else dtype).reshape(rows, cols).copy()
 
 
 def _zstd_decode(payload: bytes, cells: int, codec: str) -> bytes:
