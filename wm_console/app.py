@@ -24,6 +24,7 @@ from textual.driver import Driver
 
 from wm_console.driver import driver_class_for
 from wm_console.hangup import EXIT_GRACE, ExitGuard
+from wm_console.leaks import release_render_caches
 from wm_console.rendering import preload
 from wm_console.roles import SCREENS
 from wm_console.services import ConsoleSession
@@ -33,6 +34,7 @@ EXIT_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 # After the first screen, what drawing the first map needs is imported in a thread (numpy: a
 # pause of 0.15-0.2 s of the screen when the first map came, imported then).
 PRELOAD_S = 0.5
+RELEASE_EVERY_S = 60.0
 
 
 class ConsoleApp(App[int]):
@@ -71,6 +73,9 @@ class ConsoleApp(App[int]):
         await self.switch_mode(self.role)
         self.pump_changes()
         self.set_timer(PRELOAD_S, self._preload)
+        # Notifications and panels come and go without a screen closing: what Textual's memo
+        # kept of their widgets is let go now and then, too (wm_console.leaks).
+        self.set_interval(RELEASE_EVERY_S, release_render_caches)
 
     def _preload(self) -> None:
         self.run_worker(preload, thread=True, group="preload", exit_on_error=False)

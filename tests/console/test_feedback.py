@@ -484,3 +484,30 @@ async def test_explore_is_in_the_operators_permissions_help_footer_and_palette()
         await pilot.press("enter")
         await pilot.pause(0.2)
         assert status(app) == "explore: sent, waiting for surveyor"
+
+
+async def test_a_question_keeps_the_keys_and_clicks_and_hands_back_what_follows_enter() -> None:
+    """While the alert question is open: Tab and a click on the map leave the focus in its
+    field and open nothing; the keys typed after Enter (in the same burst) go to the screen."""
+    app, store = commander_app()
+    world = WorldModel(store)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.pause()
+        screen = app.screen
+        assert isinstance(screen, CommanderScreen)
+        view = screen.map_view
+        await pilot.press("r")
+        assert asking(app) == "alert-reason" and screen.focused is prompt_field(app)
+        await pilot.press("tab", "s", "m")
+        assert screen.focused is prompt_field(app) and field(app) == "sm"
+        await pilot.click(view, offset=(3, 3))
+        await pilot.pause(0.1)
+        assert asking(app) == "alert-reason" and screen.focused is prompt_field(app)
+        assert screen.picking is None
+        assert len(app.screen_stack) == 1  # nothing opened (the map's cursor may move)
+        burst(app, [*typed("oke"), "enter", "u"])
+        await until(pilot, lambda: asking(app) is None and screen.picking == "position")
+        alert = world.alerts().get("cmdr-0001")
+        assert alert is not None and alert.active and alert.reason == "smoke"
+        assert said(screen).startswith("Update Position: move the cursor")
+        assert screen.focused is view  # the focus it had before the question

@@ -14,13 +14,13 @@ from rich.table import Table
 from rich.text import Text
 from textual import events
 from textual.app import ComposeResult
-from textual.containers import Vertical, VerticalScroll
+from textual.containers import VerticalScroll
 from textual.geometry import Size
 from textual.strip import Strip
 from textual.widget import Widget
 from textual.widgets import Static
 
-from wm_console.widgets.prompt import HELD
+from wm_console.widgets.panel import OverPanel
 
 MAP_KEYS: tuple[tuple[str, str], ...] = (
     ("arrows / h j k l", "move the map cursor"),
@@ -37,7 +37,7 @@ MAP_KEYS: tuple[tuple[str, str], ...] = (
 CLOSE_KEYS = frozenset({"escape", "q", "question_mark", "f1"})
 
 
-class HelpPanel(Vertical):
+class HelpPanel(OverPanel):
     """Hidden until `open`. The keys, one per line: the key, then what it does (wrapped to the
     box's width, so a long line is read whole at 80 columns too); the list scrolls (arrows,
     PgUp / PgDn)."""
@@ -45,22 +45,12 @@ class HelpPanel(Vertical):
     def __init__(self) -> None:
         super().__init__(id="help-box", classes="dialog")
         self._shown: tuple[str, tuple[tuple[str, str], ...]] | None = None
-        self._return_focus: Widget | None = None
-        self.display = False
 
     def compose(self) -> ComposeResult:
         yield Static(classes="dialog-title", id="help-title")
         with VerticalScroll(id="help-table"):
             yield KeyLines(id="help-keys")
         yield Static("Esc closes", classes="dialog-hint")
-
-    @property
-    def is_open(self) -> bool:
-        return self.display
-
-    @property
-    def is_modal(self) -> bool:  # Textual: the screen's and app's bindings stop here
-        return self.is_open
 
     @property
     def title_text(self) -> str:
@@ -77,31 +67,14 @@ class HelpPanel(Vertical):
             self._shown = shown
             self.query_one("#help-title", Static).update(Text(title, style="bold"))
             self.query_one(KeyLines).show(key_table([*keys, *MAP_KEYS]))
-        scroll = self.query_one("#help-table", VerticalScroll)
-        scroll.scroll_home(animate=False)
-        self.display = True
-        screen = self.screen
-        focused = screen.focused
-        self._return_focus = focused
-        if focused is not None:
-            focused.add_class(HELD)
-        screen.set_focus(scroll)
+        self.focus_target().scroll_home(animate=False)
+        self.show_and_focus()
+
+    def focus_target(self) -> VerticalScroll:
+        return self.query_one("#help-table", VerticalScroll)
 
     def close(self) -> None:
-        back, self._return_focus = self._return_focus, None
-        self.display = False
-        screen = self.screen
-        if back is not None and back.is_attached and back.focusable:
-            screen.set_focus(back)
-        else:
-            screen.set_focus(None)
-        if back is not None:
-            back.call_later(back.remove_class, HELD)
-
-    def keep_focus(self, widget: Widget) -> None:
-        """The focus moved to `widget` (a click, Tab): while open, it goes back to the list."""
-        if self.is_open and self not in widget.ancestors_with_self:
-            self.screen.set_focus(self.query_one("#help-table", VerticalScroll))
+        self.hide_and_give_focus_back()
 
     def on_key(self, event: events.Key) -> None:
         if not self.is_open:  # typed after the key that closed it: the screen's

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from rich.text import Text
 from textual import events
 from textual.app import ComposeResult
-from textual.containers import Vertical
-from textual.widget import Widget
 from textual.widgets import Input, Static
+
+from wm_console.widgets.panel import OverPanel
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,6 @@ HEADING = Prompt(
 )
 
 Answer = Callable[[str | None], None]
-HELD = "-focus-held"  # the class of the widget that had the focus while a question is open
 
 
 class PromptField(Input):
@@ -73,15 +72,13 @@ class PromptField(Input):
         await super()._on_key(event)
 
 
-class PromptPanel(Vertical):
+class PromptPanel(OverPanel):
     """Hidden until `ask`; answers through the callback given to `ask`."""
 
     def __init__(self, **kwargs: object) -> None:
-        super().__init__(classes="dialog prompt", **kwargs)  # type: ignore[arg-type]
+        super().__init__(classes="dialog prompt", **kwargs)
         self.prompt: Prompt | None = None  # the question open, None when closed
         self._answer: Answer | None = None
-        self._return_focus: Widget | None = None
-        self.display = False
 
     def compose(self) -> ComposeResult:
         yield Static(classes="dialog-title", id="prompt-title")
@@ -94,12 +91,11 @@ class PromptPanel(Vertical):
         return self.prompt is not None
 
     @property
-    def is_modal(self) -> bool:  # Textual: the screen's and app's bindings stop here
-        return self.is_open
-
-    @property
     def field(self) -> PromptField:
         return self.query_one(PromptField)
+
+    def focus_target(self) -> PromptField:
+        return self.field
 
     def ask(self, prompt: Prompt, answer: Answer, detail: str = "", value: str = "") -> None:
         """Show `prompt` (with a line of `detail` and a default `value`) and focus its field;
@@ -116,13 +112,7 @@ class PromptPanel(Vertical):
         field.value = value
         field.cursor_position = len(value)
         field.select_on_focus = bool(value)  # a default is replaced by what is typed
-        self.display = True
-        screen = self.screen
-        focused = screen.focused
-        self._return_focus = None if focused is None or focused is field else focused
-        if self._return_focus is not None:
-            self._return_focus.add_class(HELD)  # looks focused still: no repaint of it
-        screen.set_focus(field)
+        self.show_and_focus()
 
     def answer(self, text: str) -> None:
         if self.prompt is None:
@@ -137,20 +127,8 @@ class PromptPanel(Vertical):
         self._close(None)
 
     def _close(self, value: str | None) -> None:
-        answer, back = self._answer, self._return_focus
-        self.prompt = self._answer = self._return_focus = None
-        self.display = False
-        screen = self.screen
-        if back is not None and back.is_attached and back.focusable:
-            screen.set_focus(back)
-        else:
-            screen.set_focus(None)
-        if back is not None:  # once it has its focus back (the event queued before this)
-            back.call_later(back.remove_class, HELD)
+        answer = self._answer
+        self.prompt = self._answer = None
+        self.hide_and_give_focus_back()
         if answer is not None:
             answer(value)
-
-    def keep_focus(self, widget: Widget) -> None:
-        """The focus moved to `widget` (a click, Tab): while open, it goes back to the field."""
-        if self.is_open and widget is not self.field:
-            self.screen.set_focus(self.field)
