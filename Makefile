@@ -11,7 +11,7 @@ DSTAMP := $(VENV)/.installed
 # Byte-compile the project's modules: an editable install does not, and where
 # PYTHONDONTWRITEBYTECODE is set every start compiles them again (0.1-0.2 s of a console's
 # start-up). Only what changed is compiled again.
-COMPILE := $(PY) -m compileall -q wmds wm_console wm_robots > /dev/null
+COMPILE := $(PY) -m compileall -q wmds wm_console wm_robots wm_cot > /dev/null
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
