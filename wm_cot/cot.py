@@ -29,7 +29,7 @@ MAX_UID = 128
 MAX_CALLSIGN = 64
 MAX_REMARKS = 2000
 _TYPE = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9_.-]{0,62}[A-Za-z0-9])?")
-_HOW = re.compile(r"[a-z](?:-[a-z]{1,8}){0,3}")
+_HOW = re.compile(r"[a-z](?:-[a-z]{1,8}){0,5}")
 _TIME = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(?:\.\d{1,9})?(?:Z|[+-]00:00)")
 
 
@@ -53,6 +53,17 @@ class CotEvent:
     callsign: str | None = None
     role: str | None = None  # the contact's group role ("Team Member", "HQ", ...)
     remarks: str | None = None
+    link: str | None = None  # the uid this event is about (a delete's target)
+    force_delete: bool = False  # ``<__forcedelete/>``: TAK removes the linked uid at once
+
+
+DELETE_TYPE = "t-x-d-d"  # CoT's "delete the event `link` names"
+
+
+def delete_event(uid: str, now: float, lat: float = 0.0, lon: float = 0.0) -> CotEvent:
+    """The event that makes TAK clients drop `uid` (a marker removed, a member gone)."""
+    return CotEvent(f"{uid}.delete", DELETE_TYPE, now, now, now + 20.0, lat, lon, how="h-g-i-g-o",
+                    link=uid, force_delete=True)  # fmt: skip
 
 
 def encode_xml(event: CotEvent) -> bytes:
@@ -73,6 +84,10 @@ def encode_xml(event: CotEvent) -> bytes:
         ET.SubElement(detail, "__group", {"name": "Cyan", "role": event.role})
     if event.remarks is not None:
         ET.SubElement(detail, "remarks").text = event.remarks
+    if event.link is not None:
+        ET.SubElement(detail, "link", {"uid": event.link, "relation": "none", "type": "none"})
+    if event.force_delete:
+        ET.SubElement(detail, "__forcedelete")
     return ET.tostring(root, encoding="utf-8", xml_declaration=False)
 
 
@@ -101,9 +116,14 @@ def parse_xml(data: bytes) -> CotEvent:
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         raise CotError(f"point ({lat}, {lon}) is off the earth")
     hae, ce, le = (_float_attr(point, name, UNKNOWN) for name in ("hae", "ce", "le"))
-    callsign = role = remarks = None
+    callsign = role = remarks = link = None
+    force_delete = False
     detail = root.find("detail")
     if detail is not None:
+        linked = detail.find("link")
+        if linked is not None and linked.get("uid") is not None:
+            link = _text_attr(linked, "uid", MAX_UID)
+        force_delete = detail.find("__forcedelete") is not None
         contact = detail.find("contact")
         if contact is not None and contact.get("callsign") is not None:
             callsign = _text_attr(contact, "callsign", MAX_CALLSIGN)
@@ -116,7 +136,7 @@ def parse_xml(data: bytes) -> CotEvent:
             if len(remarks) > MAX_REMARKS:
                 raise CotError(f"remarks of {len(remarks)} characters (at most {MAX_REMARKS})")
     return CotEvent(uid, kind, time, start, stale, lat, lon, hae, ce, le, how,
-                    callsign, role, remarks)  # fmt: skip
+                    callsign, role, remarks, link, force_delete)  # fmt: skip
 
 
 def format_time(seconds: float) -> str:

@@ -9,9 +9,10 @@ from hypothesis import strategies as st
 from wmds.api.values import from_json, to_json
 from wmds.core.errors import ValidationError
 
+names = st.text().filter(lambda name: name != "$bytes")  # the reserved name (module doc)
 values = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**63), 2**63) | st.text() | st.binary(),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(), inner, max_size=4),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(names, inner, max_size=4),
     max_leaves=20,
 )
 
@@ -27,7 +28,7 @@ def test_bytes_travel_as_base64_objects() -> None:
     assert from_json(data) == value
 
 
-@given(st.dictionaries(st.text().filter(lambda name: name != "$bytes"), values, max_size=5))
+@given(st.dictionaries(names, values, max_size=5))
 def test_round_trip(value: dict[str, object]) -> None:
     assert from_json(to_json(value)) == value
 
