@@ -74,6 +74,7 @@ from wmds.core.errors import WmdsError
 
 T = TypeVar("T")
 W = TypeVar("W", bound=Widget)
+A = TypeVar("A")
 REDRAW_S = 0.3  # map and markers are redrawn at most this often
 TROUBLE_EVERY_S = 5.0  # a failing store is reported at most this often
 
@@ -316,6 +317,22 @@ class RoleScreen(ConsoleScreen[None]):
     def answered_late(self, pick: int) -> bool:
         """A dialog of pick number `pick` answers after another pick began: say nothing."""
         return pick != self.picks or self.picking is not None
+
+    def pick_answer(
+        self, cancelled: str, answered: Callable[[A], None]
+    ) -> Callable[[A | None], None]:
+        """The callback of the dialog the current pick opens: `answered` gets its answer; a
+        cancel (None) says `cancelled`, unless another pick began meanwhile."""
+        pick = self.picks
+
+        def given(answer: A | None) -> None:
+            if answer is None:
+                if not self.answered_late(pick):
+                    self.say(cancelled)
+                return
+            answered(answer)
+
+        return given
 
     def action_cancel(self) -> None:
         if self.picking is not None:

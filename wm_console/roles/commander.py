@@ -177,7 +177,7 @@ class AnnotationActions:
     picking: str | None
     picks: int
     map_view: Any  # RoleScreen.map_view
-    answered_late: Any  # RoleScreen.answered_late
+    pick_answer: Any  # RoleScreen.pick_answer
     refresh_markers: Any  # RoleScreen.refresh_markers
     action_tab: Any  # the role's tab switch: "annotations" shows the list
     ANNOTATIONS_TAB = "annotations"
@@ -213,7 +213,6 @@ class AnnotationActions:
 
     def open_annotation_dialog(self, view: MapView, cells: tuple[int, int, int, int]) -> None:
         x0, y0, x1, y1 = cells
-        pick = self.picks
         if (x0, y0) == (x1, y1):
             where = f"cell ({x0}, {y0})"
         else:
@@ -222,11 +221,7 @@ class AnnotationActions:
             where = f"region {x0}..{x1} x {y0}..{y1} ({w * res:.1f} m x {h * res:.1f} m)"
         self.say(f"Annotate {where}: ↑↓ label, text, Enter", about="dialog")
 
-        def given(answer: AnnotationInput | None) -> None:
-            if answer is None:
-                if not self.answered_late(pick):
-                    self.say("nothing annotated (Esc)")
-                return
+        def given(answer: AnnotationInput) -> None:
             made = self.act(
                 lambda: self.session.annotate(x0, y0, x1, y1, label=answer.label, text=answer.text),
                 lambda a: (
@@ -237,7 +232,9 @@ class AnnotationActions:
                 self.refresh_annotations()
                 self.refresh_markers()
 
-        self.app.push_screen(AnnotationDialog(where), given)
+        self.app.push_screen(
+            AnnotationDialog(where), self.pick_answer("nothing annotated (Esc)", given)
+        )
 
     def action_cancel(self) -> None:
         if self.picking in ANNOTATING:
@@ -387,14 +384,9 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
         if purpose != "poi":
             super().picked(purpose, x, y)
             return
-        pick = self.picks
         self.say(f"Designate POI at ({x:.1f}, {y:.1f}): type its label, Enter", about="dialog")
 
-        def label_given(label: str | None) -> None:
-            if label is None:
-                if not self.answered_late(pick):
-                    self.say("no POI designated (Esc)")
-                return
+        def label_given(label: str) -> None:
             poi = self.act(
                 lambda: self.session.designate_poi(x, y, label),
                 lambda p: f"POI {p.number} designated at ({p.x:.1f}, {p.y:.1f})",
@@ -403,7 +395,8 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
                 self.refresh_pois()
                 self.refresh_markers()
 
-        self.ask(POI_LABEL, label_given, f"at ({x:.1f}, {y:.1f})")
+        answer = self.pick_answer("no POI designated (Esc)", label_given)
+        self.ask(POI_LABEL, answer, f"at ({x:.1f}, {y:.1f})")
 
     def action_remove_selected(self) -> None:
         """Delete: the annotation selected when the annotations are shown, else the POI."""

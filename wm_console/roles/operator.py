@@ -216,14 +216,9 @@ class OperatorScreen(RoleScreen):
         robot = self.query_one(RobotPanel).robot  # as shown: no store read before the dialog
         heading = robot.pose.heading if robot is not None and robot.pose is not None else 0.0
         default = str(round(math.degrees(heading)) % 360)
-        pick = self.picks
         self.say(f"Initial pose at ({x:.1f}, {y:.1f}): type the heading, Enter", about="dialog")
 
-        def heading_given(text: str | None) -> None:
-            if text is None:
-                if not self.answered_late(pick):
-                    self.say("no initial pose sent (Esc)")
-                return
+        def heading_given(text: str) -> None:
             try:
                 degrees = float(text or "0")
             except ValueError:
@@ -232,4 +227,5 @@ class OperatorScreen(RoleScreen):
             rad = math.radians(degrees)
             self.sent(self.act(lambda: self.session.set_initial_pose(None, x, y, rad)))
 
-        self.ask(HEADING, heading_given, f"at ({x:.1f}, {y:.1f})", default)
+        answer = self.pick_answer("no initial pose sent (Esc)", heading_given)
+        self.ask(HEADING, answer, f"at ({x:.1f}, {y:.1f})", default)

@@ -53,10 +53,6 @@ class HelpPanel(OverPanel):
         yield Static("Esc closes", classes="dialog-hint")
 
     @property
-    def title_text(self) -> str:
-        return "" if self._shown is None else self._shown[0]
-
-    @property
     def keys(self) -> tuple[tuple[str, str], ...]:
         """The role's keys shown (the map's follow them)."""
         return () if self._shown is None else self._shown[1]
