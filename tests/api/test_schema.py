@@ -17,6 +17,7 @@ requests schemathesis makes with tokens of its own are refused with a 401 the sc
 
 from __future__ import annotations
 
+import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -32,7 +33,7 @@ from tests.api.conftest import AUTH, ServedNode
 from wmds.api.context_token import HEADER, context_token
 from wmds.core.vclock import VersionVector
 
-MAX_EXAMPLES = 40
+MAX_EXAMPLES = int(os.environ.get("ST_EXAMPLES", "40"))  # more: ST_EXAMPLES=1500
 SEEDED = {"x": 1.0, "raw": b"\x00\x01"}
 
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import jsonschema_rs
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from wmds.api.values import from_json, to_json
+from wmds.api.values import SCHEMA_COMPONENTS, from_json, to_json
 from wmds.core.errors import ValidationError
 
 names = st.text().filter(lambda name: name != "$bytes")  # the reserved name (module doc)
@@ -50,3 +51,22 @@ def test_malformed_bytes_are_refused(data: dict[str, object], message: str) -> N
     ) as caught:
         from_json(data)
     assert message in str(caught.value)
+    # ... and the schema /openapi.json declares says so too (a client can know before sending)
+    assert not _value_schema().is_valid(data)
+
+
+def _value_schema() -> jsonschema_rs.Draft202012Validator:
+    schema = {"$ref": "#/components/schemas/Value", "components": {"schemas": SCHEMA_COMPONENTS}}
+    return jsonschema_rs.Draft202012Validator(schema)
+
+
+@given(st.dictionaries(names, values, max_size=5))
+def test_every_value_as_json_conforms_to_the_schema(value: dict[str, object]) -> None:
+    assert _value_schema().is_valid(to_json(value))
+
+
+def test_the_schema_reserves_the_bytes_field_at_every_depth() -> None:
+    # what schemathesis once sent: a nested object with $bytes among other fields
+    assert not _value_schema().is_valid({"a": [1, {"x": None, "$bytes": -4, "y": "z"}]})
+    assert not _value_schema().is_valid({"$bytes": "AA=="})  # a value itself is never bytes
+    assert _value_schema().is_valid({"a": [1, {"$bytes": "AA=="}], "b": {"c": None}})

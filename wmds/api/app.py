@@ -45,6 +45,7 @@ from wmds.api.models import (
     WatchEvent,
 )
 from wmds.api.paths import API_PREFIX, KEEPALIVE_S
+from wmds.api.values import SCHEMA_COMPONENTS as VALUE_SCHEMA_COMPONENTS
 from wmds.api.values import from_json
 from wmds.api.watches import (
     CLOSE_GRACE_S,
@@ -797,6 +798,11 @@ def create_app(
             for name, definition in event.pop("$defs", {}).items():
                 components.setdefault(name, definition)
             components.setdefault("WatchEvent", event)
+            components.update(VALUE_SCHEMA_COMPONENTS)
+            put = schema["paths"][f"{API_PREFIX}/topics/{{topic}}/items/{{key}}"]["put"]
+            body = put["requestBody"]["content"]["application/json"]["schema"]
+            body.pop("additionalProperties", None)
+            body.update({"$ref": "#/components/schemas/Value"})
             schema["components"]["securitySchemes"] = {
                 "nodeToken": {
                     "type": "http",

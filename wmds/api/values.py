@@ -17,6 +17,37 @@ import pybase64
 from wmds.core.errors import ValidationError
 
 BYTES_FIELD = "$bytes"
+BASE64_PATTERN = r"^(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)?$"
+
+# The rule above as JSON Schema (OpenAPI 3.1 components, referenced as #/components/schemas/...),
+# so that a client or a schema-driven tester knows that `$bytes` is reserved at every depth.
+SCHEMA_COMPONENTS: dict[str, dict[str, Any]] = {
+    "Value": {
+        "description": 'A value: a JSON object in which bytes travel as {"$bytes": "<base64>"}'
+        " and no other object holds the field $bytes.",
+        "type": "object",
+        "propertyNames": {"not": {"const": BYTES_FIELD}},
+        "additionalProperties": {"$ref": "#/components/schemas/ValueItem"},
+    },
+    "ValueItem": {
+        "anyOf": [
+            {"type": "null"},
+            {"type": "boolean"},
+            {"type": "number"},
+            {"type": "string"},
+            {"type": "array", "items": {"$ref": "#/components/schemas/ValueItem"}},
+            {"$ref": "#/components/schemas/Bytes"},
+            {"$ref": "#/components/schemas/Value"},
+        ]
+    },
+    "Bytes": {
+        "description": "Bytes, base64 (standard alphabet, padded).",
+        "type": "object",
+        "properties": {BYTES_FIELD: {"type": "string", "pattern": BASE64_PATTERN}},
+        "required": [BYTES_FIELD],
+        "additionalProperties": False,
+    },
+}
 _DEPTH_MAX = 64  # deeper than the core allows (32): the core gives the precise message
 
 
