@@ -118,7 +118,9 @@ def test_member_ids_are_node_ids(member: str) -> None:
     assert origin_member(f"{member}.12") == member
 
 
-@pytest.mark.parametrize("member", ["", "-a", "a b", "x" * 33, "mapper.3", "a.0", 7, None])
+@pytest.mark.parametrize(
+    "member", ["", "-a", "a b", "x" * 33, "mapper.3", "a.0", "tak-1a2b", 7, None]
+)
 def test_bad_member_ids(member: object) -> None:
     with pytest.raises(AuthorityError) as exc:
         check_member_id(member)

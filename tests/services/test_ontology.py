@@ -30,6 +30,11 @@ GOOD: dict[tuple[str, str], tuple[str, dict[str, Any]]] = {
     ),
     (o.OPERATION, "/state"): ("/state", {"running": True, "changed_by": "cmd-1"}),
     (o.OPERATION, "/command"): ("/command", {"holder": "", "holder_name": ""}),
+    (o.OPERATION, "/origin"): ("/origin", {"lat": 48.85, "lon": 2.35, "heading": 30.0}),
+    (o.POIS, "/proposals/<id>"): (
+        "/proposals/tak-1a2b",
+        {"x": 1.0, "y": -2.0, "label": "cache", "source": "tak", "callsign": "VIPER", "uid": "u"},
+    ),
     (o.POIS, "/pois/<id>"): (
         "/pois/p1",
         {"x": 3.0, "y": 4.0, "label": "door", "designated_by": "cmd-1", "status": "open"},
@@ -122,6 +127,8 @@ BAD: dict[tuple[str, str], tuple[str, Any, str]] = {
     (o.ALERTS, "/nodes/<node>/alert"): ("active", "yes", "valid boolean"),
     (o.OPERATION, "/state"): ("running", "yes", "valid boolean"),
     (o.OPERATION, "/command"): ("holder", "not an id!", "should match pattern"),
+    (o.OPERATION, "/origin"): ("lat", 90.0, "less than or equal to 89"),
+    (o.POIS, "/proposals/<id>"): ("source", "radio", "Input should be 'tak'"),
     (o.POIS, "/pois/<id>"): ("x", math.inf, "finite number"),
     (o.COMMANDS, "/robots/<robot>/command"): ("kind", "dance", "Input should be"),
     (o.COMMANDS, "/robots/<robot>/ack"): ("progress", 1.5, "less than or equal to 1"),

@@ -11,6 +11,7 @@ OPERATOR = Member("op-1", "operator-1", "operator", robot="mapper-1")
 OTHER_OPERATOR = Member("op-2", "operator-2", "operator", robot="surveyor-1")
 MAPPER = Member("mapper-1", "mapper", "robot")
 ANALYST = Member("an-1", "analyst", "analyst")
+GATEWAY = Member("cot", "cot", "gateway")
 
 
 def test_commander_only_keys() -> None:
@@ -60,3 +61,37 @@ def test_robot_commands_and_teleop() -> None:
 def test_free_form_topics_are_open_and_unknown_keys_of_the_ontology_are_not() -> None:
     assert team_rules(ANALYST, "notes", "/anything", {"x": 1}) is None
     assert team_rules(COMMANDER, o.POIS, "/not/a/poi/key", {"x": 1}) is not None
+
+
+def test_a_gateway_speaks_only_for_the_tak_users_it_brings_in() -> None:
+    info = {"name": "VIPER", "role": "tak", "jaus_id": "1.9.1"}
+    assert team_rules(GATEWAY, o.TEAM, "/nodes/tak-0123abcd/info", info) is None
+    assert team_rules(GATEWAY, o.TEAM, "/nodes/tak-0123abcd/info", None) is None  # gone
+    why = team_rules(GATEWAY, o.TEAM, "/nodes/tak-0123abcd/info", {**info, "role": "commander"})
+    assert why is not None and "role 'commander', not 'tak'" in why
+    assert team_rules(GATEWAY, o.POSITIONS, "/nodes/tak-0123abcd/location", {"x": 0}) is None
+    assert team_rules(GATEWAY, o.ALERTS, "/nodes/tak-0123abcd/alert", {"active": True}) is None
+    # ... never for a member of the team, nor for a tak-* node when it is not a gateway
+    assert team_rules(GATEWAY, o.POSITIONS, "/nodes/op-1/location", {"x": 0}) is not None
+    assert team_rules(GATEWAY, o.ALERTS, "/nodes/op-1/alert", {"active": True}) is not None
+    assert team_rules(GATEWAY, o.TEAM, "/nodes/op-1/info", {**info, "role": "operator"})
+    assert team_rules(OPERATOR, o.POSITIONS, "/nodes/tak-0123abcd/location", {"x": 0})
+    assert team_rules(GATEWAY, o.POIS, "/pois/p1", {"label": "door"}) is not None
+
+
+def test_proposals_come_from_a_gateway_and_the_commander_settles_them() -> None:
+    proposal = {"x": 1.0, "y": 2.0, "label": "cache"}
+    assert team_rules(GATEWAY, o.POIS, "/proposals/tak-1", proposal) is None
+    assert team_rules(GATEWAY, o.POIS, "/proposals/tak-1", None) is None
+    assert team_rules(COMMANDER, o.POIS, "/proposals/tak-1", None) is None  # accepted, dismissed
+    assert team_rules(COMMANDER, o.POIS, "/proposals/tak-1", proposal) is not None
+    for other in (OPERATOR, MAPPER, ANALYST):
+        assert team_rules(other, o.POIS, "/proposals/tak-1", None) is not None
+
+
+def test_the_origin_is_set_by_the_commander_or_a_gateway() -> None:
+    origin = {"lat": 48.0, "lon": 2.0}
+    assert team_rules(COMMANDER, o.OPERATION, "/origin", origin) is None
+    assert team_rules(GATEWAY, o.OPERATION, "/origin", origin) is None
+    assert team_rules(OPERATOR, o.OPERATION, "/origin", origin) is not None
+    assert team_rules(GATEWAY, o.OPERATION, "/state", {"running": True}) is not None

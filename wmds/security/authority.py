@@ -81,6 +81,9 @@ def team_id(authority_public_key: bytes) -> str:
     return hashlib.sha256(authority_public_key).digest()[:TEAM_ID_SIZE].hex()
 
 
+RESERVED_MEMBER_PREFIX = "tak-"  # wmds.services.ontology.TAK_PREFIX: a gateway writes for them
+
+
 def check_member_id(member: object, what: str = "member id") -> str:
     """A member id: a valid node id (`check_node_id`) that does not end in ``.<digits>``.
 
@@ -94,6 +97,11 @@ def check_member_id(member: object, what: str = "member id") -> str:
     if _EPOCH_SUFFIX_RE.search(str(member)):
         raise AuthorityError(
             f"{what} {member!r} ends in '.<digits>', which names an epoch of a node id"
+        )
+    if str(member).startswith(RESERVED_MEMBER_PREFIX):
+        raise AuthorityError(
+            f"{what} {member!r} starts with {RESERVED_MEMBER_PREFIX!r}, which names the TAK"
+            " users a gateway brings in"
         )
     return str(member)
 

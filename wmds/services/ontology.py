@@ -79,7 +79,7 @@ Cell = Annotated[int, Field(ge=-CELLS_MAX, le=CELLS_MAX)]
 TileIndex = Annotated[int, Field(ge=-CELLS_MAX, le=CELLS_MAX)]
 JausId = Annotated[str, Field(max_length=17, pattern=r"^\d{1,5}\.\d{1,3}\.\d{1,3}$")]
 
-Role = Literal["commander", "operator", "analyst", "robot", "sim"]
+Role = Literal["commander", "operator", "analyst", "robot", "sim", "gateway", "tak"]
 RobotKind = Literal["", "mapper", "surveyor"]
 LocationSource = Literal["self-located", "estimate", "manual"]
 PoiStatus = Literal["open", "assigned", "visited", "removed"]
@@ -158,6 +158,15 @@ class CommandHolder(Schema):
     holder_name: Text = ""  # DEPRECATED (see WRITER_FIELDS)
 
 
+class GeoOrigin(Schema):
+    """`operation` /origin: where the map frame's origin is on the earth (WGS 84), so that
+    every member converts map coordinates the same way (`wm_cot.geo`)."""
+
+    lat: Annotated[float, Field(allow_inf_nan=False, ge=-89.0, le=89.0)]  # degrees
+    lon: Annotated[float, Field(allow_inf_nan=False, ge=-180.0, le=180.0)]  # degrees
+    heading: Annotated[float, Field(allow_inf_nan=False, ge=0.0, lt=360.0)] = 0.0  # of +y
+
+
 # -- pois --------------------------------------------------------------------------------------
 
 
@@ -169,6 +178,18 @@ class Poi(Schema):
     label: Text
     designated_by: NodeRef = ""  # DEPRECATED (see WRITER_FIELDS)
     status: PoiStatus = "open"
+
+
+class PoiProposal(Schema):
+    """`pois` /proposals/<id>: a point someone outside the team marked (a TAK marker, brought in
+    by a gateway), for the commander to accept as a POI or dismiss."""
+
+    x: Coord
+    y: Coord
+    label: Text
+    source: Literal["tak"] = "tak"
+    callsign: Text = ""  # who marked it, as the source names them
+    uid: Annotated[str, Field(max_length=128)] = ""  # the source's own id of the marker
 
 
 # -- commands ----------------------------------------------------------------------------------
@@ -368,7 +389,9 @@ SCHEMAS: dict[tuple[str, str], type[Schema]] = {
     (ALERTS, "/nodes/<node>/alert"): Alert,
     (OPERATION, "/state"): OperationState,
     (OPERATION, "/command"): CommandHolder,
+    (OPERATION, "/origin"): GeoOrigin,
     (POIS, "/pois/<id>"): Poi,
+    (POIS, "/proposals/<id>"): PoiProposal,
     (COMMANDS, "/robots/<robot>/command"): RobotCommand,
     (COMMANDS, "/robots/<robot>/ack"): CommandAck,
     (COMMANDS, "/robots/<robot>/status"): RobotStatus,
@@ -485,6 +508,9 @@ def _describe(exc: PydanticValidationError) -> str:
 
 STATE_KEY = "/state"
 COMMAND_KEY = "/command"
+ORIGIN_KEY = "/origin"
+PROPOSALS_PREFIX = "/proposals"
+TAK_PREFIX = "tak-"  # the node ids of TAK users a gateway brings in (wmds.services.rules)
 META_KEY = "/meta"
 NODES_PREFIX = "/nodes"
 POIS_PREFIX = "/pois"
@@ -522,6 +548,10 @@ def alert_key(node: str) -> str:
 
 def poi_key(poi_id: str) -> str:
     return _key(f"/pois/{_segment(poi_id, 'POI')}")
+
+
+def proposal_key(proposal_id: str) -> str:
+    return _key(f"/proposals/{_segment(proposal_id, 'proposal')}")
 
 
 def command_key(robot: str) -> str:

@@ -11,7 +11,9 @@ it to every record, so the verdict depends only on the record and the writer's c
 | positions | ``/nodes/<node>/location`` | the member named |
 | alerts | ``/nodes/<node>/alert`` | the member named; the commander clears it (``active`` false) |
 | operation | ``/state``, ``/command`` | the commander |
+| operation | ``/origin`` | the commander or a gateway |
 | pois | ``/pois/<id>`` | the commander |
+| pois | ``/proposals/<id>`` | a gateway; the commander deletes them (accepted or dismissed) |
 | commands | ``/robots/<robot>/command`` | the operator bound to the robot, or the commander |
 | commands | ``/robots/<robot>/ack``, ``/status`` | the robot named |
 | teleop | ``/robots/<robot>/velocity`` | the operator bound to the robot |
@@ -19,6 +21,9 @@ it to every record, so the verdict depends only on the record and the writer's c
 | snapshots | ``/snapshots/<id>`` | robots |
 | objects | ``/objects/<id>`` | the commander and the analyst |
 | annotations | ``/annotations/<id>`` | every member |
+
+A gateway writes the info (role ``tak``), location and alert of the TAK users it brings in
+(``/nodes/tak-*/...``; no certificate names a ``tak-*`` member).
 
 A key of an ontology topic that matches none of its patterns is refused; topics outside the
 ontology stay open to every member (free-form, as the seed intends). Certificates and
@@ -52,12 +57,20 @@ class Writer(Protocol):
 Check = Callable[[Writer, dict[str, str], object], str | None]
 
 COMMANDER = "commander"
+GATEWAY = "gateway"
+TAK = "tak"
 ROBOTS = frozenset({"robot", "sim"})
+
+
+def _for_tak(writer: Writer, node: str) -> bool:
+    """A gateway speaks for the TAK users it brings in: node ids ``tak-*``, which no
+    certificate may name (`wmds.security.authority`)."""
+    return writer.role == GATEWAY and node.startswith(o.TAK_PREFIX)
 
 
 def _own(param: str) -> Check:
     def check(writer: Writer, params: dict[str, str], value: object) -> str | None:
-        if params[param] == writer.id:
+        if params[param] == writer.id or _for_tak(writer, params[param]):
             return None
         return f"only {params[param]} writes its own {{what}}"
 
@@ -76,6 +89,10 @@ def _roles(*roles: str) -> Check:
 
 
 def _info(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    if _for_tak(writer, params["node"]):
+        if isinstance(value, dict) and value.get("role") != TAK:
+            return f"{{what}} of a TAK user names role {value.get('role')!r}, not {TAK!r}"
+        return None
     if params["node"] != writer.id:
         return f"only {params['node']} writes its own {{what}}"
     if isinstance(value, dict):  # (a delete carries none)
@@ -89,7 +106,7 @@ def _info(writer: Writer, params: dict[str, str], value: object) -> str | None:
 
 
 def _alert(writer: Writer, params: dict[str, str], value: object) -> str | None:
-    if params["node"] == writer.id:
+    if params["node"] == writer.id or _for_tak(writer, params["node"]):
         return None
     if writer.role == COMMANDER and isinstance(value, dict) and value.get("active") is False:
         return None
@@ -114,6 +131,12 @@ def _robot_own(writer: Writer, params: dict[str, str], value: object) -> str | N
     return f"only the robot {params['robot']} writes its {{what}}"
 
 
+def _proposal(writer: Writer, params: dict[str, str], value: object) -> str | None:
+    if writer.role == GATEWAY or (writer.role == COMMANDER and value is None):
+        return None
+    return "only a gateway proposes {what}; the commander accepts or dismisses them"
+
+
 def _anyone(writer: Writer, params: dict[str, str], value: object) -> str | None:
     return None
 
@@ -124,7 +147,9 @@ RULES: dict[tuple[str, str], tuple[Check, str]] = {
     (o.ALERTS, "/nodes/<node>/alert"): (_alert, "alert"),
     (o.OPERATION, "/state"): (_roles(COMMANDER), "the operation state"),
     (o.OPERATION, "/command"): (_roles(COMMANDER), "the command holder"),
+    (o.OPERATION, "/origin"): (_roles(COMMANDER, GATEWAY), "the map's origin on the earth"),
     (o.POIS, "/pois/<id>"): (_roles(COMMANDER), "POIs"),
+    (o.POIS, "/proposals/<id>"): (_proposal, "POIs from outside the team"),
     (o.COMMANDS, "/robots/<robot>/command"): (_command, "the robot's commands"),
     (o.COMMANDS, "/robots/<robot>/ack"): (_robot_own, "acks"),
     (o.COMMANDS, "/robots/<robot>/status"): (_robot_own, "status"),

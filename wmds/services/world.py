@@ -361,6 +361,58 @@ class WorldModel:
             found[o.key_param(o.POIS, key, "id")] = Seen(poi, entry.context, entry.winner.dot.node)
         return found
 
+    # -- proposals (POIs marked outside the team, e.g. on TAK) --------------------------------
+
+    def propose_poi(self, proposal_id: str, proposal: o.PoiProposal) -> o.PoiProposal:
+        """Write (or move) a proposal: a gateway's, over what it holds of it."""
+        key = o.proposal_key(proposal_id)
+        self.put(o.POIS, key, proposal, self.context(o.POIS, key))
+        return proposal
+
+    def proposals_seen(self) -> dict[str, Seen[o.PoiProposal]]:
+        """Every proposal held, with the context of its read (to accept or dismiss it)."""
+        found = {}
+        for key in self.keys(o.POIS, o.PROPOSALS_PREFIX):
+            entry = self.get(o.POIS, key)
+            proposal = self._listed(o.POIS, key, o.PoiProposal, entry)
+            if entry is not None and proposal is not None:
+                pid = o.key_param(o.POIS, key, "id")
+                found[pid] = Seen(proposal, entry.context, entry.winner.dot.node)
+        return found
+
+    def accept_proposal(
+        self, proposal_id: str, *, label: str | None = None, context: VersionVector | None = None
+    ) -> tuple[str, o.Poi]:
+        """The commander's: a proposal becomes a POI (its label, or `label`), and the
+        proposal is deleted over the version read (`context`, or now)."""
+        key = o.proposal_key(proposal_id)
+        entry = self.get(o.POIS, key)
+        proposal = self.read(o.POIS, key, o.PoiProposal, entry)
+        if entry is None or proposal is None:
+            raise KeyError(f"no proposal {proposal_id!r} is held here")
+        poi = self.add_poi(proposal.x, proposal.y, proposal.label if label is None else label)
+        self.delete(o.POIS, key, entry.context if context is None else context)
+        return poi
+
+    def dismiss_proposal(self, proposal_id: str, *, context: VersionVector | None = None) -> None:
+        """Delete a proposal over the version read (`context`, or now)."""
+        key = o.proposal_key(proposal_id)
+        self.delete(o.POIS, key, self.context(o.POIS, key) if context is None else context)
+
+    # -- the map frame on the earth -----------------------------------------------------------
+
+    def set_origin(self, lat: float, lon: float, heading: float = 0.0) -> o.GeoOrigin:
+        """Where the map frame's origin is on the earth (written over what is held)."""
+        return self._write(
+            o.GeoOrigin, o.OPERATION, o.ORIGIN_KEY, lat=lat, lon=lon, heading=heading,
+            context=self.context(o.OPERATION, o.ORIGIN_KEY),
+        )  # fmt: skip
+
+    def origins(self) -> list[o.GeoOrigin]:
+        """The origins held: one, none, or more than one when two were set concurrently
+        (siblings: a conflict for people to settle, never resolved silently)."""
+        return self.read_all(o.OPERATION, o.ORIGIN_KEY, o.GeoOrigin)
+
     # -- commands --------------------------------------------------------------------------
 
     def send_command(
