@@ -78,8 +78,12 @@ MEMBERS = (
     DemoMember("operator-1", "operator", "mapper"),
     DemoMember("operator-2", "operator", "surveyor"),
     DemoMember("analyst", "analyst"),
+    DemoMember("cot", "gateway"),  # the CoT gateway (`--cot`)
 )
 ROBOTS = (("mapper", "mapper", ("--explore",)), ("surveyor", "surveyor", ()))  # kind, name, args
+GATEWAY = "cot"
+DEMO_ORIGIN = "52.0907,5.1214,0"  # where the demo's map is on the earth (TAK needs one)
+DEMO_COT_LISTEN = "tcp://127.0.0.1:8087"
 CONSOLE_MEMBER = {"commander": "commander", "operator": "operator-1", "analyst": "analyst"}
 
 
@@ -116,6 +120,26 @@ def build_parser() -> argparse.ArgumentParser:
         " commands the mapper)",
     )
     add_network_options(parser)  # the radio's address as --iface lets other machines join
+    parser.add_argument(
+        "--cot",
+        action="store_true",
+        help="start the CoT gateway too (wm-cot), so that TAK clients (ATAK, WinTAK) see the"
+        f" team and the team sees them: it listens on --cot-listen (default {DEMO_COT_LISTEN})",
+    )
+    parser.add_argument(
+        "--cot-listen",
+        default=DEMO_COT_LISTEN,
+        metavar="tcp://HOST:PORT",
+        help="where the gateway serves TAK clients (tcp://0.0.0.0:8087 lets phones on the"
+        " network connect: anyone who reaches it sees the team's picture)",
+    )
+    parser.add_argument(
+        "--cot-origin",
+        default=DEMO_ORIGIN,
+        metavar="LAT,LON[,HEADING]",
+        help=f"where the demo's map is on the earth, for TAK (default {DEMO_ORIGIN}; only"
+        " used until the team holds one)",
+    )
     parser.add_argument(
         "--no-console",
         action="store_true",
@@ -372,7 +396,7 @@ def join_hints(data: Path, args: argparse.Namespace, here: str | None) -> list[s
     ]
     lines = []
     for member in MEMBERS:
-        if member.role == "robot" or member.name == here:
+        if member.role in ("robot", "gateway") or member.name == here:
             continue
         parts = [
             command,
@@ -461,16 +485,40 @@ def wait_console(console: subprocess.Popen[bytes], watch: TerminalWatch) -> int:
     return console.returncode
 
 
+@dataclass(frozen=True)
+class Started:
+    """A process the demo runs beside the console: its name (and log DATA/NAME.log)."""
+
+    name: str
+    command: list[str]
+
+
+def gateway_command(args: argparse.Namespace, data: Path, net: Sequence[str]) -> list[str]:
+    origin = ["--origin", args.cot_origin] if args.cot_origin else []
+    return [sys.executable, "-m", "wm_cot", *member_options(data, GATEWAY), *net,
+            "--listen", args.cot_listen, *origin]  # fmt: skip
+
+
+def background(args: argparse.Namespace, data: Path, net: Sequence[str]) -> list[Started]:
+    """What runs beside the console: the robots, and the gateway with ``--cot``."""
+    found = [Started(name, robot_command(kind, name, extra, data, net))
+             for kind, name, extra in ROBOTS]  # fmt: skip
+    if args.cot:
+        found.append(Started(GATEWAY, gateway_command(args, data, net)))
+    return found
+
+
 @contextlib.contextmanager
-def robots(data: Path, net: Sequence[str]) -> Iterator[list[subprocess.Popen[bytes]]]:
-    """The robot processes, logging to DATA/NAME.log, stopped on leaving."""
+def robots(data: Path, started: Sequence[Started]) -> Iterator[list[subprocess.Popen[bytes]]]:
+    """The processes beside the console, logging to DATA/NAME.log, stopped on leaving."""
     procs: list[subprocess.Popen[bytes]] = []
     try:
-        for kind, name, extra in ROBOTS:
+        for item in started:
+            name = item.name
             log = (data / f"{name}.log").open("ab")
             procs.append(
                 subprocess.Popen(
-                    robot_command(kind, name, extra, data, net),
+                    item.command,
                     stdin=subprocess.DEVNULL,
                     stdout=log,
                     stderr=log,
@@ -484,11 +532,13 @@ def robots(data: Path, net: Sequence[str]) -> Iterator[list[subprocess.Popen[byt
         stop_all(procs)
 
 
-def report_failed(procs: Sequence[subprocess.Popen[bytes]], data: Path) -> bool:
-    """Say which robots stopped by themselves with an error (and the last line of their
+def report_failed(
+    procs: Sequence[subprocess.Popen[bytes]], data: Path, started: Sequence[Started]
+) -> bool:
+    """Say which of them stopped by themselves with an error (and the last line of their
     log); True if any did."""
     failed = False
-    for (_, name, _), proc in zip(ROBOTS, procs, strict=True):
+    for name, proc in zip((item.name for item in started), procs, strict=True):
         if proc.returncode:
             failed = True
             log = data / f"{name}.log"
@@ -525,7 +575,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for line in join_hints(data, args, here):
         print(f"  {line}", file=sys.stderr, flush=True)
     net = network_args(args)
-    with robots(data, net) as procs:
+    started = background(args, data, net)
+    if args.cot:
+        say(f"CoT gateway on {args.cot_listen}: point ATAK at it (docs/cot.md)")
+    with robots(data, started) as procs:
         if args.no_console:
             say("robots running; Ctrl-C stops them")
             try:
@@ -534,7 +587,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         return 128 + int(signal.SIGHUP)  # the terminal went away
             except KeyboardInterrupt:
                 return 0
-            return 1 if report_failed(procs, data) else 0
+            return 1 if report_failed(procs, data, started) else 0
         console = subprocess.Popen(console_command(args.role, data, net))
         try:
             code = wait_console(console, watch)
@@ -545,7 +598,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 stop_all([console])
         for proc in procs:
             proc.poll()
-        report_failed(procs, data)
+        report_failed(procs, data, started)
         return code
 
 

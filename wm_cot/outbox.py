@@ -8,7 +8,10 @@ shows of it, how long TAK may keep it without news). The outbox sends:
   moving at 10 Hz is one event every 2 s, its latest position);
 - an unchanged one again when `refresh_fraction` of its stale time has passed, so that a TAK
   client never lets it go stale while it exists;
-- a delete (`delete_event`) for an entity no longer handed in, once.
+- a delete (`delete_event`) for an entity no longer handed in, once; an alert (a marker with
+  an `emergency`) is cancelled first (`cancel_event`: same uid, ``b-a-o-can``, ``<emergency
+  cancel="true">``, as ATAK cancels its own 911 alert), so a TAK client ends the alarm, not
+  only the marker.
 
 An entity whose uid, type or position is not what TAK accepts is the caller's bug, not bad
 input: markers are made by the gateway from validated records.
@@ -17,12 +20,13 @@ input: markers are made by the gateway from validated records.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from wm_cot.cot import CotEvent, delete_event
 
 MIN_GAP_S = 2.0
 REFRESH_FRACTION = 0.5
+CANCEL_TYPE = "b-a-o-can"  # ATAK's "emergency cancelled" (its uid is the alert's)
 
 
 @dataclass(frozen=True)
@@ -38,11 +42,26 @@ class Marker:
     role: str | None = None
     remarks: str | None = None
     how: str = "m-g"
+    link: str | None = None  # who produced it (an alert: its member's marker; relation p-p)
+    emergency: str | None = None  # an alert ("911 Alert"): cancelled when it is removed
+    course: float | None = None  # degrees true
+    image: bytes | None = field(default=None, repr=False)  # a JPEG thumbnail
 
     def event(self, now: float) -> CotEvent:
         return CotEvent(self.uid, self.type, now, now, now + self.stale_s, self.lat, self.lon,
                         how=self.how, callsign=self.callsign, role=self.role,
-                        remarks=self.remarks)  # fmt: skip
+                        remarks=self.remarks, link=self.link, link_relation=self._relation(),
+                        emergency=self.emergency, course=self.course,
+                        image=self.image)  # fmt: skip
+
+    def cancel_event(self, now: float) -> CotEvent:
+        """The alert's end, as TAK clients take it (sent before its delete)."""
+        return CotEvent(self.uid, CANCEL_TYPE, now, now, now + self.stale_s, self.lat, self.lon,
+                        how=self.how, callsign=self.callsign, link=self.link,
+                        link_relation=self._relation(), emergency_cancel=True)  # fmt: skip
+
+    def _relation(self) -> str | None:
+        return None if self.link is None else "p-p"  # as ATAK links an alert to its sender
 
 
 @dataclass
@@ -78,6 +97,8 @@ class Outbox:
         for uid in [uid for uid in self._sent if uid not in current]:
             gone = self._sent.pop(uid).marker
             self._pending.pop(uid, None)
+            if gone.emergency is not None:
+                events.append(gone.cancel_event(now))
             events.append(delete_event(uid, now, gone.lat, gone.lon))
         return events
 

@@ -52,7 +52,8 @@ class _Roles:
     def _roles(self) -> tuple[str, ...]:
         from wmds.services.ontology import Role
 
-        return tuple(get_args(Role))
+        # `tak` is no member's: the TAK users a gateway brings in (wmds.services.rules)
+        return tuple(role for role in get_args(Role) if role != "tak")
 
     def __contains__(self, role: object) -> bool:
         return role in self._roles()

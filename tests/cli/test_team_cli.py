@@ -235,7 +235,9 @@ def test_help_lists_the_ontology_roles(capsys: pytest.CaptureFixture[str]) -> No
         assert command in out
     assert main(["team", "add", "--help"]) == 0
     out = " ".join(capsys.readouterr().out.split())
-    assert ", ".join(get_args(Role)) in out and "--robot R" in out
+    members = [role for role in get_args(Role) if role != "tak"]  # a gateway's TAK users
+    assert ", ".join(members) in out and "--robot R" in out
+    assert "gateway" in members
     assert main(["team", "revoke", "--help"]) == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "--cut ORIGIN=COUNTER" in out and "publishes it" in out

@@ -8,6 +8,7 @@ import os
 import random
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -21,7 +22,7 @@ from wmds.security.team_dir import list_members, load_credential
 from wmds.storage.sqlite import SqliteStorage
 
 TIMEOUT = 30.0
-MEMBERS = ["analyst", "commander", "mapper", "operator-1", "operator-2", "surveyor"]
+MEMBERS = ["analyst", "commander", "cot", "mapper", "operator-1", "operator-2", "surveyor"]
 
 
 def alive(pid: int) -> bool:
@@ -34,7 +35,7 @@ def alive(pid: int) -> bool:
         return stat.read().split(") ", 1)[1][0] != "Z"
 
 
-def run_demo(data: Path, *extra: str) -> tuple[subprocess.Popen[str], list[int]]:
+def run_demo(data: Path, *extra: str, started: int = 2) -> tuple[subprocess.Popen[str], list[int]]:
     group = f"239.255.{random.randrange(256)}.{random.randrange(1, 255)}"
     port = str(40000 + random.randrange(20000))
     command = [sys.executable, "-m", "wm_console.demo", "--no-console", "--data", str(data)]
@@ -46,7 +47,7 @@ def run_demo(data: Path, *extra: str) -> tuple[subprocess.Popen[str], list[int]]
     assert proc.stderr is not None
     pids: list[int] = []
     deadline = time.monotonic() + TIMEOUT
-    while len(pids) < 2 and time.monotonic() < deadline:
+    while len(pids) < started and time.monotonic() < deadline:
         line = proc.stderr.readline()
         if not line:
             break
@@ -103,6 +104,44 @@ def test_the_demo_starts_both_robots_and_stops_them(tmp_path: Path, stop: int) -
                 os.kill(pid, signal.SIGKILL)
 
 
+def test_with_cot_the_demo_runs_the_gateway_and_a_tak_client_sees_the_robots(
+    tmp_path: Path,
+) -> None:
+    data = tmp_path / "demo"
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    proc, pids = run_demo(data, "--cot", "--cot-listen", f"tcp://127.0.0.1:{port}", started=3)
+    try:
+        assert len(pids) == 3, "the launcher did not start both robots and the gateway"
+        deadline = time.monotonic() + TIMEOUT
+        while " up, role gateway" not in _text(data / "cot.log"):
+            assert time.monotonic() < deadline, _text(data / "cot.log")
+            time.sleep(0.1)
+        assert f"listening tcp://127.0.0.1:{port}" in _text(data / "cot.log")
+        with socket.create_connection(("127.0.0.1", port), timeout=TIMEOUT) as client:
+            received = b""
+            while received.count(b'type="a-f-G-E-V"') < 2:  # both robots, as TAK shows them
+                assert time.monotonic() < deadline + TIMEOUT, received[-300:]
+                received += client.recv(65536)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(TIMEOUT)
+        deadline = time.monotonic() + 10
+        while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(alive(pid) for pid in pids), "a process was left running"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in pids:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _text(path: Path) -> str:
+    return path.read_text(errors="replace") if path.exists() else ""
+
+
 def team_files(data: Path) -> dict[str, bytes]:
     team = data / "team"
     return {str(p.relative_to(team)): p.read_bytes() for p in team.rglob("*") if p.is_file()}
@@ -146,6 +185,7 @@ def test_a_second_run_reuses_the_team_and_the_node_directories(
     assert {name: e.role for name, e in entries.items()} == {
         "analyst": "analyst",
         "commander": "commander",
+        "cot": "gateway",
         "mapper": "robot",
         "operator-1": "operator",
         "operator-2": "operator",

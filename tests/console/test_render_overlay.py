@@ -14,6 +14,7 @@ from rich.text import Text
 from wm_console.rendering.annotations import HATCH, AnnotationStyles, annotation_highlights
 from wm_console.rendering.grid import MapMode, MapStyles, Viewport, render_grid
 from wm_console.rendering.overlay import (
+    MARKER_GLYPHS,
     Cursor,
     Highlight,
     Marker,
@@ -89,11 +90,32 @@ def test_marker_at_its_character() -> None:
         (MarkerKind.HAZARD, "!"),
         (MarkerKind.SNAPSHOT, "◘"),
         (MarkerKind.OBJECT, "◆"),
+        (MarkerKind.TAK, "T"),
+        (MarkerKind.PROPOSAL, "?"),
     ],
 )
 def test_glyph_per_kind(kind: MarkerKind, glyph: str) -> None:
     x, y = world(4, 4)  # south-west cell: col 0, row 1
     assert plain(compose(Marker(kind, x, y)))[1][0] == glyph
+
+
+def test_tak_users_and_proposals_have_glyphs_and_styles_of_their_own() -> None:
+    """A TAK user is neither a team member's nor a robot's glyph; a proposal (labelled) is
+    its ``?``, not a POI's number, in its own style; both the same in the ASCII set."""
+    x, y = world(4, 4)
+    others = {
+        MARKER_GLYPHS[k] for k in MarkerKind if k not in (MarkerKind.TAK, MarkerKind.PROPOSAL)
+    }
+    assert MARKER_GLYPHS[MarkerKind.TAK] not in others
+    assert MARKER_GLYPHS[MarkerKind.PROPOSAL] not in others
+    for unicode in (True, False):
+        tak = compose(Marker(MarkerKind.TAK, x, y, label="Alpha"), unicode=unicode)
+        assert plain(tak)[1][0] == "T" and STYLES.tak.split()[-1] in style_at(tak[1], 0)
+        shown = compose(Marker(MarkerKind.PROPOSAL, x, y, label="door"), unicode=unicode)
+        assert plain(shown)[1][0] == "?" and "door" not in plain(shown)[1]
+        assert STYLES.proposal.split()[-1] in style_at(shown[1], 0)
+    assert STYLES.tak not in {STYLES.commander, STYLES.operator, STYLES.analyst, STYLES.person}
+    assert STYLES.proposal != STYLES.poi
 
 
 def test_ascii_glyphs() -> None:

@@ -1,6 +1,7 @@
 """Snapshot tests (pytest-textual-snapshot) of each role's main screen, the snapshot viewer,
 the object editor and the conflict view, at 80x24 and 120x40; at 80x24 also the commander's
-other lists (snapshots, stored objects) and the help screen. The data is deterministic: fake
+other lists (snapshots, stored objects), the help screen, and the commander's screen with
+a TAK user and a POI proposed on TAK (brought in by a gateway). The data is deterministic: fake
 stores with fixed node ids and a pinned clock (tests/console/fakes.py): a team of six (this
 console and five others), one of them with an alert raised and its reason. Regenerate with
 ``pytest tests/console/test_snapshots.py --snapshot-update`` after a deliberate change."""
@@ -15,6 +16,8 @@ from textual.pilot import Pilot
 from tests.console.fakes import FakeStore, fixed_clock, sync, team_content
 from wm_console.app import ConsoleApp
 from wm_console.services import ConsoleSession
+from wmds.services import ontology as o
+from wmds.services.world import WorldModel
 
 SIZES = [(80, 24), (120, 40)]
 
@@ -46,6 +49,31 @@ def app_for(role: str, *, with_object: bool = False, conflict: bool = False) -> 
                 cs.update_object(obj.object_id, title="blue barrel")
                 sync(commander, store)
     return ConsoleApp(session)
+
+
+def commander_with_tak() -> ConsoleApp:
+    """The commander's console, with what a gateway wrote: a TAK user (its callsign, where it
+    is, an emergency) and a marker placed on TAK, proposed as a POI. A pinned clock: the TAK
+    user's "Heard" is this console's own (seconds since its location changed here)."""
+    store = FakeStore("commander-0001", "commander", "commander")
+    team_content(store)
+    gateway = FakeStore("gw-0001", "gateway", "gateway")
+    world = WorldModel(gateway)
+    user = "tak-android-0001"
+    with fixed_clock():
+        world.set_info("gateway", name="gateway")
+        world.put(o.TEAM, o.info_key(user), o.NodeInfo(name="Alpha", role="tak", jaus_id="1.9.1"))
+        here = o.Location(x=6.0, y=2.0, heading=0.0, source="self-located", stamp_ms=1)
+        world.put(o.POSITIONS, o.location_key(user), here)
+        world.put(o.ALERTS, o.alert_key(user), o.Alert(active=True, reason="man down"))
+        world.propose_poi("mk-1", o.PoiProposal(x=10.0, y=2.5, label="vehicle", callsign="Alpha"))
+        sync(gateway, store)
+    session = ConsoleSession(store, None, role="commander", clock=lambda: 100.0)  # type: ignore[arg-type]
+    return ConsoleApp(session)
+
+
+def test_commander_with_tak_at_80x24(snap_compare: Any) -> None:
+    assert snap_compare(commander_with_tak(), terminal_size=(80, 24), run_before=keys())
 
 
 async def settle(pilot: Pilot[Any]) -> None:

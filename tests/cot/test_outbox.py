@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from wm_cot.cot import DELETE_TYPE, encode_xml, parse_xml
-from wm_cot.outbox import Marker, Outbox
+from wm_cot.outbox import CANCEL_TYPE, Marker, Outbox
 
 POI = Marker("wm.poi.1", "b-m-p-s-m", 48.1, 11.5, stale_s=600.0, callsign="POI 1 door")
 ROBOT = Marker("wm.node.mapper", "a-f-G-E-V", 48.1, 11.5, stale_s=30.0, callsign="mapper")
@@ -83,3 +83,51 @@ def test_no_marker_is_sent_twice_within_the_gap_and_the_latest_state_goes_out(
     for event in final:
         latest[event.uid] = event.lat
     assert {m.uid: m.lat for m in markers} == {u: latest[u] for u in (m.uid for m in markers)}
+
+
+ALERT = Marker("wm.t1.alert.op-01", "b-a-o-tbl", 48.1, 11.5, stale_s=120.0, callsign="op 1",
+               link="wm.t1.node.op-01", emergency="911 Alert")  # fmt: skip
+
+
+def test_an_alert_cleared_is_cancelled_then_deleted() -> None:
+    box = Outbox()
+    (raised,) = box.update([ALERT], 10.0)
+    assert (raised.type, raised.emergency, raised.link) == ("b-a-o-tbl", "911 Alert",
+                                                            "wm.t1.node.op-01")  # fmt: skip
+    cancel, delete = box.update([], 11.0)
+    assert (cancel.uid, cancel.type, cancel.emergency_cancel) == (ALERT.uid, CANCEL_TYPE, True)
+    assert (delete.type, delete.link) == (DELETE_TYPE, ALERT.uid)
+    back = parse_xml(encode_xml(cancel))  # what a TAK client reads
+    assert (back.uid, back.type, back.emergency_cancel) == (ALERT.uid, CANCEL_TYPE, True)
+    assert box.update([], 12.0) == []
+    box.update([POI], 13.0)
+    (poi_delete,) = box.update([], 14.0)  # no alert: no cancel
+    assert poi_delete.type == DELETE_TYPE
+
+
+@given(moves)
+def test_an_alert_is_cancelled_exactly_when_it_is_deleted(
+    run: list[tuple[float, set[int], int]],
+) -> None:
+    box = Outbox(min_gap_s=2.0)
+    now, shown = 0.0, set()
+    for dt, present, shift in run:
+        now += dt
+        alerts = [replace(ALERT, uid=f"a{i}", lat=48.0 + shift * 1e-5) for i in present]
+        events = box.update(alerts, now)
+        neighbours = zip([None, *events], events, [*events[1:], None], strict=False)
+        for before, event, after in neighbours:
+            if event.type == CANCEL_TYPE:
+                assert event.uid in shown and event.uid not in present_uids(alerts)
+                assert after is not None and (after.type, after.link) == (DELETE_TYPE, event.uid)
+            elif event.type == DELETE_TYPE:  # every alert deleted was cancelled just before
+                assert before is not None and (before.type, before.uid) == (CANCEL_TYPE,
+                                                                            event.link)  # fmt: skip
+                shown.discard(event.link)
+            else:
+                shown.add(event.uid)
+        assert shown == present_uids(alerts)
+
+
+def present_uids(markers: list[Marker]) -> set[str]:
+    return {marker.uid for marker in markers}

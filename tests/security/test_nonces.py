@@ -205,7 +205,9 @@ def test_counters_are_never_reused_after_sigkill(tmp_path: Path) -> None:
 
 def test_counters_are_never_reused_when_the_log_is_deleted_after_a_sigkill(tmp_path: Path) -> None:
     """After a crash the store's write-ahead log (node.db-wal) holds its last commits; a user
-    deleting it rolls the store back, but never below its last reservation."""
+    deleting it rolls the store back, but never below its last reservation. (A kill during a
+    checkpoint leaves some of the log's pages in the store already: without the log the store
+    is then corrupt, and refuses to open, saying so: no counter is reused either.)"""
     path = tmp_path / "node.db"
     wal = Path(f"{path}-wal")
     everything: list[int] = []
@@ -215,5 +217,10 @@ def test_counters_are_never_reused_when_the_log_is_deleted_after_a_sigkill(tmp_p
         everything.extend(drawn)
         assert wal.exists()
         wal.unlink()
-    with SqliteStorage(path, node_id="r1") as storage:
-        assert attached(storage).next() > max(everything)
+        try:
+            storage = SqliteStorage(path, node_id="r1")
+        except StorageError as exc:
+            assert "is corrupt" in str(exc)
+            return
+        with storage:
+            assert attached(storage).next() > max(everything)

@@ -426,11 +426,13 @@ class MapStyles:
     operator: str = "bold #5fd7ff"
     analyst: str = "bold #d787ff"
     person: str = "bold #ffffff"
+    tak: str = "bold #000000 on #5fafff"  # TAK users: a tile of their own
     mapper: str = "bold #87ff5f"
     surveyor: str = "bold #5fffd7"
     robot: str = "bold #87ff87"
     heading: str = "#87ff87"
     poi: str = "bold #ffaf00"
+    proposal: str = "bold #ffaf00 on #3a3a3a"  # a POI proposed on TAK (not one yet)
     snapshot: str = "bold #87afff"
     object: str = "bold #ff87d7"
     hazard: str = "bold #ffffff on #d70000"

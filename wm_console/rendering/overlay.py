@@ -1,15 +1,16 @@
-"""Overlays over the rendered map: owns the marker model (people by role, robots with a heading
-arrow, numbered POIs, snapshots, objects of interest, hazards), cell highlights (annotations:
-a tint, letters, a hatch), snapshot thumbnails, the map cursor, their glyphs and priorities,
-and the composition of a `MapRender` with them into rich `Text` lines (or, cheaper, rows of
-plain text with their spans: `compose_rows`). Also the reverse question: which markers are
-under a character (mouse, cursor).
+"""Overlays over the rendered map: owns the marker model (people by role, TAK users, robots with
+a heading arrow, numbered POIs, POI proposals from TAK, snapshots, objects of interest,
+hazards), cell highlights (annotations: a tint, letters, a hatch), snapshot thumbnails, the
+map cursor, their glyphs and priorities, and the composition of a `MapRender` with them into
+rich `Text` lines (or, cheaper, rows of plain text with their spans: `compose_rows`). Also the
+reverse question: which markers are under a character (mouse, cursor).
 
 Markers sit at world points (metres) and are placed through a `GridGeometry`; highlights and the
 cursor are in grid cells (as `wmds.services.annotations` stores them). A marker out of view is
 skipped, unless it asks to be pinned: then it is drawn at the nearest edge character, dimmed.
-When several markers share a character the highest priority wins (people > robots > hazards >
-POIs > objects > snapshots > heading arrows > a highlight's letters and hatch); a highlight's
+When several markers share a character the highest priority wins (people and TAK users >
+robots > hazards > POIs and proposals > objects > snapshots > heading arrows > a highlight's
+letters and hatch); a highlight's
 tint only adds a background; the cursor is drawn last, as a style over whatever is there.
 
 Snapshots are never hidden under another marker (a robot takes its snapshots where it stands,
@@ -93,10 +94,12 @@ class MarkerKind(StrEnum):
     OPERATOR = "operator"
     ANALYST = "analyst"
     PERSON = "person"  # a person of another or unknown role
+    TAK = "tak"  # a TAK user (an ATAK phone) a gateway brings in
     MAPPER = "mapper"
     SURVEYOR = "surveyor"
     ROBOT = "robot"  # a robot of another or unknown kind
     POI = "poi"
+    PROPOSAL = "proposal"  # a POI proposed on TAK, not accepted yet
     SNAPSHOT = "snapshot"
     OBJECT = "object"  # an object of interest
     HAZARD = "hazard"
@@ -107,10 +110,12 @@ MARKER_GLYPHS: Final[dict[MarkerKind, str]] = {
     MarkerKind.OPERATOR: "O",
     MarkerKind.ANALYST: "A",
     MarkerKind.PERSON: "@",
+    MarkerKind.TAK: "T",
     MarkerKind.MAPPER: "M",
     MarkerKind.SURVEYOR: "S",
     MarkerKind.ROBOT: "R",
     MarkerKind.POI: "P",  # used only when a POI has no label (its number)
+    MarkerKind.PROPOSAL: "?",
     MarkerKind.SNAPSHOT: "◘",
     MarkerKind.OBJECT: "◆",
     MarkerKind.HAZARD: "!",
@@ -126,6 +131,7 @@ PRIORITY: Final[dict[MarkerKind, int]] = {
     MarkerKind.SNAPSHOT: 2,
     MarkerKind.OBJECT: 3,
     MarkerKind.POI: 4,
+    MarkerKind.PROPOSAL: 4,
     MarkerKind.HAZARD: 5,
     MarkerKind.MAPPER: 6,
     MarkerKind.SURVEYOR: 6,
@@ -134,6 +140,7 @@ PRIORITY: Final[dict[MarkerKind, int]] = {
     MarkerKind.OPERATOR: 7,
     MarkerKind.ANALYST: 7,
     MarkerKind.PERSON: 7,
+    MarkerKind.TAK: 7,
 }
 _ARROW_PRIORITY: Final = 1
 _HIGHLIGHT_PRIORITY: Final = 0  # a highlight's letters: beneath every marker and arrow

@@ -19,7 +19,9 @@ take the characters typed before their field had the focus (`TypeAhead`), and ha
 keys typed right after they closed (`KeyRelay`).
 
 Changes arrive as `WorldChanged` messages; map and positions are redrawn at most every
-`REDRAW_S` (high-rate updates are coalesced), everything else at once.
+`REDRAW_S` (high-rate updates are coalesced), everything else at once. A TAK emergency (an
+alert a gateway raised for a TAK user) is said on the status line and in a toast, once per
+reason, as from TAK via the gateway.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ from wm_console.services import (
     OperationChanged,
     PoisChanged,
     PositionsChanged,
+    ProposalsChanged,
     RobotsChanged,
     SnapshotsChanged,
     SnapshotView,
@@ -146,6 +149,7 @@ class RoleScreen(ConsoleScreen[None]):
         self._redraw_pending = False
         self._trouble_at = -math.inf
         self._widgets: dict[type[Widget], tuple[Widget, ...]] = {}  # (`widgets_of`)
+        self._tak_alerts: set[tuple[str, str]] = set()  # (node, reason) said already
 
     # -- layout ------------------------------------------------------------------------------
 
@@ -379,6 +383,8 @@ class RoleScreen(ConsoleScreen[None]):
             self.schedule_redraw(PositionsChanged)
             if isinstance(notice, AlertsChanged) and self.session.node_id in notice.nodes:
                 self.own_alert_changed()
+            if isinstance(notice, AlertsChanged):
+                self.tak_alerts_changed(notice.nodes)
         elif isinstance(notice, MapChanged | PositionsChanged | RobotsChanged):
             self.schedule_redraw(type(notice))
         else:
@@ -386,7 +392,10 @@ class RoleScreen(ConsoleScreen[None]):
 
     def changed(self, notice: Notice) -> None:
         """POIs, snapshots, objects, annotations: subclasses refresh their panels."""
-        if isinstance(notice, PoisChanged | SnapshotsChanged | ObjectsChanged | AnnotationsChanged):
+        if isinstance(
+            notice,
+            PoisChanged | ProposalsChanged | SnapshotsChanged | ObjectsChanged | AnnotationsChanged,
+        ):
             self.schedule_redraw(PositionsChanged)
 
     def schedule_redraw(self, kind: type[Notice]) -> None:
@@ -426,6 +435,23 @@ class RoleScreen(ConsoleScreen[None]):
         writer = mine.set_by_writer if mine is not None else None
         by = writer.text if writer is not None and writer.node_id != me else ""
         self.say(f"your alert was cleared by {by}" if by else "your alert is cleared")
+
+    def tak_alerts_changed(self, nodes: Iterable[str]) -> None:
+        """Say a TAK emergency raised (by a gateway, for a TAK user) among `nodes`, once."""
+        changed = set(nodes)
+        if not changed:
+            return
+        for alert in self.session.alerts(active_only=False):
+            if alert.node_id not in changed or not alert.from_tak:
+                continue
+            said = (alert.node_id, alert.reason)
+            if not alert.active:
+                self._tak_alerts = {a for a in self._tak_alerts if a[0] != alert.node_id}
+            elif said not in self._tak_alerts:
+                self._tak_alerts.add(said)
+                message = f"TAK emergency: {alert.source_text}: {alert.reason}"
+                self.notify(message, title="Alert", severity="warning", timeout=8)
+                self.say(message, "warning", about="tak-alert")
 
     # -- refreshing --------------------------------------------------------------------------
 
@@ -494,6 +520,9 @@ class RoleScreen(ConsoleScreen[None]):
         session = self.session
         for poi in session.pois():
             yield Marker(MarkerKind.POI, poi.x, poi.y, label=str(poi.number), key=poi.poi_id)
+        for proposal in session.proposals():
+            yield Marker(MarkerKind.PROPOSAL, proposal.x, proposal.y, label=proposal.label,
+                         key=proposal.proposal_id)  # fmt: skip
         for shot in shots:
             yield Marker(MarkerKind.SNAPSHOT, shot.pose.x, shot.pose.y, key=shot.snapshot_id)
         for obj in session.objects():
@@ -510,6 +539,10 @@ class RoleScreen(ConsoleScreen[None]):
                 yield Marker(kind, pose.x, pose.y, label=node.name, heading=pose.heading,
                              pin=True, key=node.node_id)  # fmt: skip
             else:
-                kind = PERSON_KINDS.get(node.role, MarkerKind.PERSON)
+                kind = (
+                    MarkerKind.TAK
+                    if node.is_tak
+                    else PERSON_KINDS.get(node.role, MarkerKind.PERSON)
+                )
                 style = "bold white on red" if node.alert_active else None
                 yield Marker(kind, pose.x, pose.y, label=node.name, style=style, key=node.node_id)

@@ -8,6 +8,11 @@ Delete removes the POI (or, on the annotations tab, the annotation) selected in 
 selected snapshot as an object of interest (notes, hazard, Store), ``C`` clears all alerts,
 ``1``/``2``/``3``/``4`` show the POIs, snapshots, stored objects (Enter opens one), annotations.
 
+The POIs proposed on TAK (markers TAK users placed, brought in by a gateway) are listed after
+the POIs (``?``, the label and who marked it; ``?`` on the map too, where Enter selects it in
+the list): ``y`` accepts the one selected (a POI with its label), ``d`` dismisses it, each over
+the proposal as shown (one TAK moved since is refused as changed, and shown anew).
+
 `AnnotationActions` (the analyst's too): ``n`` starts a pick on the map; Enter fixes a first
 corner, and the region from it to the cursor is drawn while the cursor moves; Enter again
 fixes the opposite corner (on the same cell: that one cell is annotated), and the label and
@@ -43,10 +48,12 @@ from wm_console.services import (
     ObjectInConflict,
     ObjectsChanged,
     PoisChanged,
+    ProposalsChanged,
     SnapshotsChanged,
     StoredObject,
 )
 from wm_console.services.actions import Action, actions_for
+from wm_console.services.models import ProposalView
 from wm_console.widgets.mapview import MapView
 from wm_console.widgets.prompt import POI_LABEL
 from wm_console.widgets.tables import (
@@ -308,7 +315,7 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
 
     def changed(self, notice: Notice) -> None:
         super().changed(notice)
-        if isinstance(notice, PoisChanged):
+        if isinstance(notice, PoisChanged | ProposalsChanged):
             self.refresh_pois()
         elif isinstance(notice, SnapshotsChanged):
             self.refresh_snapshots()
@@ -330,7 +337,7 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
         self.refresh_annotations()
 
     def refresh_pois(self) -> None:
-        self.query_one(PoiList).show(self.session.pois())
+        self.query_one(PoiList).show(self.session.pois(), self.session.proposals())
 
     def refresh_snapshots(self) -> None:
         numbers = {p.poi_id: p.number for p in self.session.pois(include_removed=True)}
@@ -398,6 +405,49 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
         answer = self.pick_answer("no POI designated (Esc)", label_given)
         self.ask(POI_LABEL, answer, f"at ({x:.1f}, {y:.1f})")
 
+    def _selected_proposal(self) -> ProposalView | None:
+        """The proposal selected in the POI list (shown if it was not); None, said, if none."""
+        table = self.query_one(PoiList)
+        if self.query_one(TabbedContent).active != "pois":
+            self.action_tab("pois")
+        proposal = table.selected_proposal
+        if proposal is None:
+            why = "select a TAK proposal (?) in the POI list" if table.proposals else ""
+            why = why or "no POI proposed on TAK to act on"
+            self.notify(why, severity="warning")
+            self.say(why, "warning")
+        return proposal
+
+    def action_accept_proposal(self) -> None:
+        if not self.session.allowed("accept_proposal"):
+            self.act(lambda: self.session.accept_proposal(""))  # says why
+            return
+        shown = self._selected_proposal()
+        if shown is None:
+            return
+        poi = self.act(
+            lambda: self.session.accept_proposal(shown.proposal_id, shown.context),
+            lambda p: f"TAK proposal accepted: POI {p.number} “{p.label}” ({shown.via_text})",
+        )
+        self.refresh_pois()
+        self.refresh_markers()
+        if poi is not None:
+            self.query_one(PoiList).select_key(poi.poi_id)
+
+    def action_dismiss_proposal(self) -> None:
+        if not self.session.allowed("dismiss_proposal"):
+            self.act(lambda: self.session.dismiss_proposal(""))  # says why
+            return
+        shown = self._selected_proposal()
+        if shown is None:
+            return
+        self.act(
+            lambda: self.session.dismiss_proposal(shown.proposal_id, shown.context),
+            f"TAK proposal dismissed: “{shown.title}”",
+        )
+        self.refresh_pois()
+        self.refresh_markers()
+
     def action_remove_selected(self) -> None:
         """Delete: the annotation selected when the annotations are shown, else the POI."""
         if self.annotations_shown():
@@ -406,6 +456,9 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
             self.action_remove_poi()
 
     def action_remove_poi(self) -> None:
+        if self.query_one(PoiList).selected_proposal is not None:
+            self.notify("a TAK proposal: y accepts it, d dismisses it", severity="warning")
+            return
         poi_id = self.query_one(PoiList).selected
         if poi_id is None:
             self.notify("no POI selected (1 shows the list)", severity="warning")
@@ -439,7 +492,7 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
         elif isinstance(table, ObjectsTable):
             self.open_object(key)
         elif isinstance(table, PoiList):
-            poi = table.shown.get(key)
+            poi = table.shown.get(key) or table.selected_proposal
             if poi is not None:
                 self.map_view.move_cursor_to(poi.x, poi.y)
         elif isinstance(table, AnnotationList):
@@ -457,6 +510,19 @@ class CommanderScreen(AnnotationActions, ObjectActions, RoleScreen):
             if marker.kind in (MarkerKind.OBJECT, MarkerKind.HAZARD):
                 self.open_object(marker.key)
                 return
+            if marker.kind is MarkerKind.PROPOSAL:
+                self.show_proposal(marker.key)
+                return
+
+    def show_proposal(self, proposal_id: str) -> None:
+        """Enter on a proposal's ``?``: the POI list with it selected, for ``y`` or ``d``."""
+        table = self.query_one(PoiList)
+        shown = table.proposals.get(proposal_id)
+        if shown is None:
+            return
+        self.query_one(TabbedContent).active = "pois"
+        table.select_proposal(proposal_id)
+        self.say(f"proposed on TAK ({shown.via_text}): {shown.title}. y accepts, d dismisses")
 
     def open_snapshot(self, snapshot_id: str) -> None:
         shot = self.session.snapshot(snapshot_id)

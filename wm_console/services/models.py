@@ -8,7 +8,11 @@ node id). Who did something (``changed_by``, ``command_holder``, ``designated_by
 shown (`WriterView`: verified from its certificate, or announced and marked unverified in the
 development mode), never the value's typed field of that name. Times are this node's view:
 ``*_ms`` are writers' wall clocks (display only), ``last_heard_s`` is seconds since a peer was
-last heard (monotonic, from the node).
+last heard (monotonic, from the node; for a TAK user, which sends no beacons, since this
+console last saw its location change).
+What comes from TAK (a `wm-cot` gateway writing for the ATAK users it hears) is marked by its
+writer, the gateway: `NodeStatus.via` / `is_tak`, `AlertView.from_tak`, and the POIs proposed
+on TAK (`ProposalView`), which the commander accepts or dismisses.
 
 Also here: the change notices `ConsoleSession.changes()` yields (past tense, coalesced: a
 notice merged with a later one of the same kind carries the union of what changed), and the
@@ -29,6 +33,7 @@ if TYPE_CHECKING:  # (numpy is imported once a map is held, not with the console
 
 ConsoleRole = Literal["commander", "operator", "analyst"]
 ROLES: tuple[ConsoleRole, ...] = ("commander", "operator", "analyst")
+TAK_ROLE = "tak"  # the role of a TAK user's info (a gateway writes it; `wmds.services.rules`)
 EXCERPT_MAX = 60  # characters of notes shown in a table
 
 
@@ -116,12 +121,24 @@ class NodeStatus:
     pose: Pose | None = None
     stale: bool = False  # not heard for a while (the view dims it); never for this node
     lost: bool = False  # not heard for the peer timeout, kept as a robot or for its alert
+    # Who wrote its info when that is not the node itself: the gateway bringing in a TAK user
+    via: WriterView | None = None
     # What this view read of the node's alert: clearing it clears exactly that.
     alert_context: VersionVector = field(default=EMPTY, compare=False, repr=False)
 
     @property
     def is_robot(self) -> bool:
         return self.role in ("robot", "sim")
+
+    @property
+    def is_tak(self) -> bool:
+        """A TAK user (an ATAK phone) a gateway brings in: no node, no beacons of its own."""
+        return self.role == TAK_ROLE and self.via is not None
+
+    @property
+    def via_text(self) -> str:
+        """``"TAK via gw-1"`` (``"TAK via gw-1, unverified"``); "" for a member's node."""
+        return tak_via(self.via) if self.is_tak else ""
 
     @property
     def sync_text(self) -> str:
@@ -143,6 +160,20 @@ class AlertView:
     set_by: str
     set_by_name: str
     set_by_writer: WriterView | None = None
+    node_role: str = ""  # the role the node's info names ("tak": a TAK user)
+
+    @property
+    def from_tak(self) -> bool:
+        """Raised for a TAK user by a gateway (a TAK emergency), not by a member's node."""
+        writer = self.set_by_writer
+        return self.node_role == TAK_ROLE and writer is not None and writer.node_id != self.node_id
+
+    @property
+    def source_text(self) -> str:
+        """Whose alert it is: ``"Alpha (TAK via gw-1)"``, or the node's name."""
+        if self.from_tak:
+            return f"{self.node_name} ({tak_via(self.set_by_writer)})"
+        return self.node_name
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,6 +247,35 @@ class Poi:
     designated_by_writer: WriterView | None = None
     # What this view read of the POI: a change made from it supersedes exactly that.
     context: VersionVector = field(default=EMPTY, compare=False, repr=False)
+
+
+@dataclass(frozen=True, slots=True)
+class ProposalView:
+    """A POI proposed from outside the team (a marker a TAK user placed, brought in by a
+    gateway), for the commander to accept as a POI or dismiss. `proposed_by_writer` is the
+    writer of the version shown (the gateway); `callsign` is who marked it, as TAK names them
+    (a typed field: shown as what TAK says, never as a writer)."""
+
+    proposal_id: str
+    label: str
+    x: float
+    y: float
+    callsign: str = ""
+    source: str = "tak"
+    proposed_by_writer: WriterView | None = None
+    # What this view read of it: accepting or dismissing it supersedes exactly that.
+    context: VersionVector = field(default=EMPTY, compare=False, repr=False)
+
+    @property
+    def via_text(self) -> str:
+        """``"TAK via gw-1"``: where it came from."""
+        return tak_via(self.proposed_by_writer)
+
+    @property
+    def title(self) -> str:
+        """``"door (Alpha)"``: its label and who marked it."""
+        label = self.label or f"({self.x:.1f}, {self.y:.1f})"
+        return f"{label} ({self.callsign})" if self.callsign else label
 
 
 # -- objects, snapshots ------------------------------------------------------------------------
@@ -459,6 +519,17 @@ class PoisChanged(Notice):
 
 
 @dataclass(frozen=True, slots=True)
+class ProposalsChanged(Notice):
+    """POI proposals (from TAK) came, moved, or were accepted or dismissed."""
+
+    proposals: frozenset[str] = frozenset()
+
+    def merge(self, later: Notice) -> Notice:
+        assert isinstance(later, ProposalsChanged)
+        return ProposalsChanged(self.proposals | later.proposals)
+
+
+@dataclass(frozen=True, slots=True)
 class PositionsChanged(Notice):
     """Nodes moved (people and robots; robots also raise `RobotsChanged`)."""
 
@@ -520,6 +591,14 @@ class SnapshotsChanged(Notice):
     def merge(self, later: Notice) -> Notice:
         assert isinstance(later, SnapshotsChanged)
         return SnapshotsChanged(self.snapshots | later.snapshots)
+
+
+def tak_via(writer: WriterView | None) -> str:
+    """``"TAK via gw-1"`` for what gateway `writer` brought in (``"TAK via gw-1,
+    unverified"`` in the development mode)."""
+    if writer is None:
+        return "TAK"
+    return f"TAK via {writer.name}" + ("" if writer.verified else ", unverified")
 
 
 def excerpt(text: str, limit: int = EXCERPT_MAX) -> str:

@@ -66,7 +66,7 @@ MIRRORED: tuple[tuple[str, str], ...] = (
     (o.POSITIONS, o.NODES_PREFIX),
     (o.ALERTS, o.NODES_PREFIX),
     (o.OPERATION, "/"),
-    (o.POIS, o.POIS_PREFIX),
+    (o.POIS, "/"),  # POIs and the proposals of POIs (from TAK)
     (o.COMMANDS, o.ROBOTS_PREFIX),
     (o.ANNOTATIONS, o.ANNOTATIONS_PREFIX),
     (o.SNAPSHOTS, o.SNAPSHOTS_PREFIX),
@@ -300,6 +300,16 @@ class ReadModel:
             if poi is None or (poi.status == "removed" and not include_removed):
                 continue
             found[pid] = Seen(poi, entry.context, entry.winner.dot.node)
+        return found
+
+    def proposals_seen(self) -> dict[str, Seen[o.PoiProposal]]:
+        """Every POI proposal held (as `WorldModel.proposals_seen`), with its read's context."""
+        found = {}
+        for pid, held in self._by_param(o.POIS, o.PROPOSALS_PREFIX, "id"):
+            entry = held.entry
+            proposal = held.value(entry.winner, o.PoiProposal)
+            if proposal is not None:
+                found[pid] = Seen(proposal, entry.context, entry.winner.dot.node)
         return found
 
     def command_seen(self, robot: str) -> Seen[o.RobotCommand] | None:

@@ -13,8 +13,9 @@ Who may do what (`PERMISSIONS`, from the action registry `wm_console.services.ac
 
 - everyone: update_position, start_alert, clear_own_alert;
 - commander: assume_command; holding command: release_command, clear_all_alerts,
-  start_operation, stop_operation, designate_poi, remove_poi, store_object_from_snapshot
-  (the seed's "Assume Command enables the commander functionality");
+  start_operation, stop_operation, designate_poi, remove_poi, store_object_from_snapshot,
+  accept_proposal, dismiss_proposal (the seed's "Assume Command enables the commander
+  functionality");
 - operator: goto_poi, take_snapshot, explore, teleop, stop_robot, set_initial_pose (only its
   own robot when the session was given one);
 - analyst and commander: update_object, resolve_object; annotate and remove_annotation (the
@@ -42,6 +43,17 @@ seconds (`STALE_S`) is shown stale, and after the node's peer timeout (`peer_tim
 leaves the node view (a one-off console that left), unless it is a robot or its alert is
 active: those stay, marked lost. A node whose team info is held but that was never heard
 since the session started counts from the start.
+
+TAK users (issue 15): a gateway (a member of role ``gateway``) writes the info (role ``tak``,
+name = callsign), location and alerts of each ATAK user it hears, as nodes ``tak-*``. A node
+is shown as one (`NodeStatus.is_tak`, "TAK via <gateway>") when its info says role ``tak`` and
+its writer (the verified member of the version's dot, never a field) is not the node itself.
+They send no beacons: their "Heard" is the time since this console last saw their location
+change (monotonic, on this console's clock: never a wall clock of another machine), they fade
+when that is older than `stale_after` and never leave the view for the peer timeout (the
+gateway deletes them when TAK says they are stale). The markers TAK users place come as POI
+proposals (`proposals`), which the commander holding command accepts (a POI) or dismisses,
+each over the version shown.
 """
 
 from __future__ import annotations
@@ -60,6 +72,7 @@ from typing import Any, Protocol, TypeVar
 from wm_console.services.actions import PERMISSIONS
 from wm_console.services.models import (
     ROLES,
+    TAK_ROLE,
     AckView,
     ActionFailed,
     ActionRefused,
@@ -82,6 +95,8 @@ from wm_console.services.models import (
     PoisChanged,
     Pose,
     PositionsChanged,
+    ProposalsChanged,
+    ProposalView,
     RobotsChanged,
     RobotView,
     SnapshotsChanged,
@@ -219,6 +234,7 @@ class ConsoleSession:
         self, store: WorldStore, node: PeerSource | None = None, *, role: ConsoleRole,
         robot: str | None = None, name: str | None = None, peer_poll: float = PEER_POLL_S,
         stale_after: float = STALE_S, peer_timeout: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:  # fmt: skip
         if role not in ROLES:
             raise ValueError(f"role must be one of {', '.join(ROLES)}, not {role!r}")
@@ -240,7 +256,9 @@ class ConsoleSession:
         self._peer_poll = peer_poll
         self._stale_after = stale_after
         self._peer_timeout = _peer_timeout(node) if peer_timeout is None else peer_timeout
-        self._book = PeerBook(time.monotonic())
+        self._clock = clock  # monotonic: heard times, fading
+        self._book = PeerBook(clock())
+        self._moved_at: dict[str, float] = {}  # TAK users: when their location last changed
         self._writers: dict[str, WriterView] = {}  # by dot origin, until names may change
         self._names_heard: object = None  # the peers' names and roles as last polled
         self._feeds: list[ChangeFeed] = []
@@ -280,6 +298,7 @@ class ConsoleSession:
             (o.ALERTS, o.NODES_PREFIX, self._on_alert),
             (o.OPERATION, "/", lambda _: (OperationChanged(),)),
             (o.POIS, o.POIS_PREFIX, self._on_poi),
+            (o.POIS, o.PROPOSALS_PREFIX, self._on_proposal),
             (o.COMMANDS, o.ROBOTS_PREFIX, self._on_command),
             (o.ANNOTATIONS, o.ANNOTATIONS_PREFIX, self._on_annotation),
             (o.SNAPSHOTS, o.SNAPSHOTS_PREFIX, self._on_snapshot),
@@ -407,6 +426,12 @@ class ConsoleSession:
 
     def _on_position(self, change: KeyChanged) -> Iterable[Notice]:
         node = o.key_param(o.POSITIONS, change.key, "node")
+        if change.entry is None:
+            self._moved_at.pop(node, None)
+        else:  # (kept for every node: a TAK user's info may arrive after its location)
+            self._moved_at[node] = self._clock()
+            if len(self._moved_at) > WRITERS_KEPT:  # a flood of ids: forget the oldest
+                del self._moved_at[next(iter(self._moved_at))]
         notices: list[Notice] = [PositionsChanged(frozenset({node}))]
         info = self._info(node)
         if info is not None and info.role in ROBOT_ROLES:
@@ -419,6 +444,9 @@ class ConsoleSession:
 
     def _on_poi(self, change: KeyChanged) -> Iterable[Notice]:
         return (PoisChanged(frozenset({o.key_param(o.POIS, change.key, "id")})),)
+
+    def _on_proposal(self, change: KeyChanged) -> Iterable[Notice]:
+        return (ProposalsChanged(frozenset({o.key_param(o.POIS, change.key, "id")})),)
 
     def _on_command(self, change: KeyChanged) -> Iterable[Notice]:
         return (RobotsChanged(frozenset({o.key_param(o.COMMANDS, change.key, "robot")})),)
@@ -459,7 +487,7 @@ class ConsoleSession:
         except Exception:  # the node stopped under us, or is out of reach: keep what is shown
             self._book.failed()
             return
-        self._book.polled(peers, time.monotonic())
+        self._book.polled(peers, self._clock())
         heard = sorted((p.node_id, p.name, p.role) for p in self._book.peers.values())
         if heard != self._names_heard:
             self._names_heard = heard
@@ -513,13 +541,15 @@ class ConsoleSession:
         """Every node of the team known here (its info, a peer's beacon, or this node),
         with the heard times of the last peer poll. A node not heard for `stale_after` is
         `stale`; one not heard for the peer timeout is left out, unless it is a robot or
-        its alert is active (then it is `lost`)."""
+        its alert is active (then it is `lost`). A TAK user is heard when its location
+        changes, and stays (see the module's text)."""
         team = self.read.team()
         alerts_seen = self.read.alerts_seen(active_only=False)
         alerts = {node: seen.value for node, seen in alerts_seen.items()}
         locations = self.read.locations()
         peers = self._peers()
-        now = time.monotonic()
+        now = self._clock()
+        writers = self._writer_lookup()
         found = []
         for node_id in set(team) | set(peers) | {self.node_id}:
             info = team.get(node_id)
@@ -533,7 +563,11 @@ class ConsoleSession:
                 role = self.role
             heard: float | None = 0.0 if is_self else None
             stale = lost = False
-            if not is_self and self.node is not None:
+            via = self._via(node_id, writers) if role == TAK_ROLE and not is_self else None
+            if via is not None:  # a TAK user: no beacons; heard when it moves, never dropped
+                heard = max(0.0, now - self._moved_at.get(node_id, self._book.started))
+                stale = heard > self._stale_after
+            elif not is_self and self.node is not None:
                 heard = self._book.heard_s(node_id, now)
                 unheard = self._book.unheard_s(node_id, now)
                 stale = unheard > self._stale_after
@@ -558,6 +592,7 @@ class ConsoleSession:
                     pose=_pose(locations.get(node_id)),
                     stale=stale,
                     lost=lost,
+                    via=via,
                     alert_context=(
                         alerts_seen[node_id].context if node_id in alerts_seen else EMPTY
                     ),
@@ -565,13 +600,28 @@ class ConsoleSession:
             )
         return sorted(found, key=lambda n: (not n.is_self, n.name.lower(), n.node_id))
 
+    def _via(self, node: str, writers: Callable[[str], WriterView]) -> WriterView | None:
+        """The writer of `node`'s info when it is not `node` itself (a gateway writing for a
+        TAK user), else None."""
+        try:
+            seen = self.read.read_seen(o.TEAM, o.info_key(node), o.NodeInfo)
+        except o.OntologyError:
+            return None
+        if seen is None or not seen.origin:
+            return None
+        writer = writers(seen.origin)
+        return writer if writer.node_id != node else None
+
     def alerts(self, *, active_only: bool = True) -> list[AlertView]:
-        """Alerts; who set (or cleared) each is the writer of the version shown."""
+        """Alerts; who set (or cleared) each is the writer of the version shown (for a TAK
+        user's, the gateway: `AlertView.from_tak`)."""
         names = self._names()
+        team = self.read.team()
         writers = self._writer_lookup()
         found = []
         for node, seen in sorted(self.read.alerts_seen(active_only=active_only).items()):
             writer = writers(seen.origin) if seen.origin else None
+            info = team.get(node)
             found.append(
                 AlertView(
                     node,
@@ -581,6 +631,7 @@ class ConsoleSession:
                     writer.node_id if writer is not None else "",
                     writer.name if writer is not None else "",
                     writer,
+                    node_role=info.role if info is not None else "",
                 )
             )
         return found
@@ -659,6 +710,28 @@ class ConsoleSession:
 
     def poi(self, poi_id: str) -> Poi | None:
         return next((p for p in self.pois(include_removed=True) if p.poi_id == poi_id), None)
+
+    def proposals(self) -> list[ProposalView]:
+        """The POIs proposed from outside the team (TAK markers a gateway brought in), by
+        label; each named by the writer of its version (the gateway)."""
+        writers = self._writer_lookup()
+        found = [
+            ProposalView(
+                proposal_id=pid,
+                label=seen.value.label,
+                x=seen.value.x,
+                y=seen.value.y,
+                callsign=seen.value.callsign,
+                source=seen.value.source,
+                proposed_by_writer=writers(seen.origin) if seen.origin else None,
+                context=seen.context,
+            )
+            for pid, seen in self.read.proposals_seen().items()
+        ]
+        return sorted(found, key=lambda p: (p.label.lower(), p.proposal_id))
+
+    def proposal(self, proposal_id: str) -> ProposalView | None:
+        return next((p for p in self.proposals() if p.proposal_id == proposal_id), None)
 
     def objects(self) -> list[StoredObject]:
         """Every object of interest held, most recently seen first."""
@@ -798,6 +871,38 @@ class ConsoleSession:
         if self.read.poi(poi_id) is None:
             raise ActionFailed(f"no POI {poi_id!r} is held here")
         self._do(lambda: self.world.remove_poi(poi_id, context=context))
+
+    def accept_proposal(self, proposal_id: str, context: VersionVector | None = None) -> Poi:
+        """A proposal becomes a POI with its label, and leaves the list. `context` is the
+        proposal as shown (a `ProposalView.context`): when TAK moved or relabelled it since,
+        nothing is written and `ActionFailed` says so (the list shows it as it is now)."""
+        self._require("accept_proposal")
+        held = self._held_proposal(proposal_id)
+        if context is not None and held.context != context:
+            raise ActionFailed(
+                f"proposal {held.value.label!r} changed on TAK since it was shown (moved or"
+                " relabelled): look at it again, then accept it"
+            )
+        poi_id, _ = self._do(lambda: self.world.accept_proposal(proposal_id, context=held.context))
+        poi = self.poi(poi_id)
+        assert poi is not None  # just written here
+        return poi
+
+    def dismiss_proposal(self, proposal_id: str, context: VersionVector | None = None) -> None:
+        """Dismiss a proposal: the versions `context` covers (as shown), or as held now. A
+        version TAK sent after stays, proposed again."""
+        self._require("dismiss_proposal")
+        held = self._held_proposal(proposal_id)
+        shown = held.context if context is None else context
+        self._do(lambda: self.world.dismiss_proposal(proposal_id, context=shown))
+
+    def _held_proposal(self, proposal_id: str) -> Seen[o.PoiProposal]:
+        held = self.read.proposals_seen().get(proposal_id)
+        if held is None:
+            raise ActionFailed(
+                f"no proposal {proposal_id!r} is held here (accepted or dismissed already?)"
+            )
+        return held
 
     def store_object_from_snapshot(
         self, snapshot_id: str, title: str, notes: str = "", hazard: bool = False

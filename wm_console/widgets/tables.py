@@ -1,6 +1,7 @@
-"""The console's tables: nodes of the team, POIs, snapshots, stored objects and annotations.
-Each renders a list of view models and posts a past-tense message naming the row the person
-chose."""
+"""The console's tables: nodes of the team (TAK users marked as from TAK, via their
+gateway), POIs (and, for the commander, the POIs proposed on TAK), snapshots, stored objects
+and annotations. Each renders a list of view models and posts a past-tense message naming the
+row the person chose."""
 
 from __future__ import annotations
 
@@ -16,10 +17,22 @@ from textual.binding import Binding, BindingType
 from textual.message import Message
 from textual.widgets import DataTable
 
-from wm_console.services import NodeStatus, Poi, SnapshotView, StoredObject, TrustView
+from wm_console.services import (
+    NodeStatus,
+    Poi,
+    ProposalView,
+    SnapshotView,
+    StoredObject,
+    TrustView,
+)
 from wm_console.services.models import AnnotationView
 
-ROLE_SHORT = {"commander": "cmdr", "operator": "oper", "analyst": "anlst", "robot": "robot"}
+ROLE_SHORT = {
+    "commander": "cmdr", "operator": "oper", "analyst": "anlst", "robot": "robot",
+    "gateway": "gatew", "tak": "TAK",
+}  # fmt: skip
+PROPOSAL_MARK = "?"  # a proposal's "#" in the POI list: its glyph on the map
+PROPOSAL_KEY = "proposal "  # + its id: a proposal's row key (a POI id has no space)
 GUTTER = 1  # cells between two columns
 CellKeys = tuple[tuple[object, ...], ...]  # `cell_key` of each cell of a row
 
@@ -248,10 +261,10 @@ class ModelTable(DataTable[Text]):
 
 
 class NodeList(ModelTable):
-    """Every node of the team: name, alert (the row's name highlighted while active), role,
-    last heard (dim once stale, ``lost`` past the peer timeout), caught up (``yes`` or ``-N``
-    updates behind), the alert's reason. Its title (on its top border) says whose records the
-    node believes (`show_trust`)."""
+    """Every node of the team: name (a TAK user's followed by "TAK via <gateway>"), alert
+    (the row's name highlighted while active), role, last heard (dim once stale, ``lost``
+    past the peer timeout), caught up (``yes`` or ``-N`` updates behind), the alert's reason.
+    Its title (on its top border) says whose records the node believes (`show_trust`)."""
 
     COLUMNS = (
         Col("Node", least=8),
@@ -287,6 +300,8 @@ def node_cells(n: NodeStatus) -> list[Text | str]:
     faded = "dim" if n.stale or n.lost else ""
     style = "bold white on red" if n.alert_active else ("bold" if n.is_self else faded)
     name = Text(n.name + (" *" if n.is_self else ""), style=style)
+    if n.is_tak:
+        name.append(f" · {n.via_text}", style="italic #5fafff" if not n.alert_active else style)
     alert = (
         Text("ALERT", style="bold white on red") if n.alert_active else Text("ok", style="green")
     )
@@ -306,7 +321,9 @@ def node_cells(n: NodeStatus) -> list[Text | str]:
 
 
 class PoiList(ModelTable):
-    """POIs with their number, label, distance to the robot and map coverage around them."""
+    """POIs with their number, label, distance to the robot and map coverage around them;
+    then, when given, the POIs proposed on TAK (``?`` and the label with who marked it),
+    to accept or dismiss (`selected_proposal`)."""
 
     COLUMNS = (
         Col("#", fixed=True, wide=2),
@@ -315,16 +332,34 @@ class PoiList(ModelTable):
         Col("Map", fixed=True, wide=4),
     )
     shown: Mapping[str, Poi] = {}  # as last shown, by id (replaced, never changed)
+    proposals: Mapping[str, ProposalView] = {}  # as last shown, by id
 
-    def show(self, pois: Sequence[Poi]) -> None:
+    def show(self, pois: Sequence[Poi], proposals: Sequence[ProposalView] = ()) -> None:
         self.shown = {p.poi_id: p for p in pois}
-        rows = []
+        self.proposals = {p.proposal_id: p for p in proposals}
+        rows: list[tuple[str, Sequence[Text | str]]] = []
         for p in pois:
             dist = "-" if p.distance is None else f"{p.distance:.1f}m"
             cover = "-" if p.coverage is None else f"{p.coverage:.0%}"
             label = p.label or f"({p.x:.1f}, {p.y:.1f})"
             rows.append((p.poi_id, [Text(str(p.number), style="bold #ffaf00"), label, dist, cover]))
+        for q in proposals:
+            mark = Text(PROPOSAL_MARK, style="bold #ffaf00 on #3a3a3a")
+            title = Text(q.title, style="italic")
+            title.append(" TAK", style="bold #5fafff")
+            rows.append((PROPOSAL_KEY + q.proposal_id, [mark, title, "-", "-"]))
         self.set_rows(rows)
+
+    @property
+    def selected_proposal(self) -> ProposalView | None:
+        """The proposal under the cursor (None on a POI's row, or when none is)."""
+        key = self.selected
+        if key is None or not key.startswith(PROPOSAL_KEY):
+            return None
+        return self.proposals.get(key[len(PROPOSAL_KEY) :])
+
+    def select_proposal(self, proposal_id: str) -> None:
+        self.select_key(PROPOSAL_KEY + proposal_id)
 
 
 class SnapshotList(ModelTable):
