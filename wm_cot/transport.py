@@ -32,9 +32,39 @@ Received = Callable[[CotEvent, str], None]  # (event, where it came from: "tcp",
 
 READ_SIZE = 65536
 SEND_BUFFER_MAX = 1024 * 1024  # bytes waiting for one client before it is dropped as slow
+STREAM_READ_RATE = 256 * 1024  # bytes/s read from one connection at most (TCP then holds it)
+MESH_READ_RATE = 512 * 1024  # bytes/s taken from the mesh at most (beyond: dropped unread)
 CLIENTS_MAX = 64
 RECONNECT_MIN_S = 1.0
 RECONNECT_MAX_S = 30.0
+
+
+class _Budget:
+    """A token bucket of bytes per second (one second's worth of burst)."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+        self.tokens = rate
+        self.at = asyncio.get_running_loop().time()
+
+    def _refill(self) -> None:
+        now = asyncio.get_running_loop().time()
+        self.tokens = min(self.rate, self.tokens + (now - self.at) * self.rate)
+        self.at = now
+
+    def take(self, size: int) -> float:
+        """Take `size` bytes (in debt if need be); the seconds to wait before reading more."""
+        self._refill()
+        self.tokens -= size
+        return 0.0 if self.tokens >= 0 else -self.tokens / self.rate
+
+    def allow(self, size: int) -> bool:
+        """Take `size` bytes if there are that many (else take nothing)."""
+        self._refill()
+        if self.tokens < size:
+            return False
+        self.tokens -= size
+        return True
 
 
 class _Stream:
@@ -54,6 +84,8 @@ class _Stream:
         self.received = received
         self.counters = counters
         self.decoder = StreamDecoder()
+        self.budget = _Budget(STREAM_READ_RATE)
+        self.allowance = 0  # bytes of the picture sent at connection, beyond SEND_BUFFER_MAX
         peer = writer.get_extra_info("peername")
         self.peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
 
@@ -62,10 +94,10 @@ class _Stream:
         if self.writer.is_closing():
             return False
         transport = self.writer.transport
-        if transport.get_write_buffer_size() > SEND_BUFFER_MAX:
+        if transport.get_write_buffer_size() > SEND_BUFFER_MAX + self.allowance:
             self.counters["clients_dropped_slow"] += 1
             log.warning("dropping %s: it does not read what it is sent", self.peer)
-            self.close()
+            self.abort()  # (close() would wait for the buffer to drain: it never does)
             return False
         self.writer.write(data)
         self.counters["bytes_sent"] += len(data)
@@ -76,6 +108,10 @@ class _Stream:
         with contextlib.suppress(ConnectionError, OSError):
             while data := await self.reader.read(READ_SIZE):
                 self.counters["bytes_received"] += len(data)
+                wait = self.budget.take(len(data))
+                if wait > 0:  # a flood: read it no faster (TCP holds the rest at the sender)
+                    self.counters["reads_paused"] += 1
+                    await asyncio.sleep(wait)
                 for item in self.decoder.feed(data):
                     if isinstance(item, ControlOnly):
                         self.counters["control"] += 1  # TAK protocol negotiation: not data
@@ -89,9 +125,19 @@ class _Stream:
                     log.warning("closing %s: its stream cannot be read as CoT", self.peer)
                     break
 
+    def welcome(self, data: bytes) -> bool:
+        """Queue `data` of the picture sent at connection: however large the picture, a
+        client is dropped as slow only for what it leaves unread beyond it."""
+        self.allowance += len(data)
+        return self.send(data)
+
     def close(self) -> None:
         if not self.writer.is_closing():
             self.writer.close()
+
+    def abort(self) -> None:
+        """End the connection now, whatever is still unsent."""
+        self.writer.transport.abort()
 
 
 class CotServer:
@@ -137,7 +183,7 @@ class CotServer:
             self._tasks.add(task)
         try:
             if self.on_connect is not None:
-                self.on_connect(stream.send)  # what it must see at once
+                self.on_connect(stream.welcome)  # what it must see at once
             await stream.read_all()
         finally:
             self.clients.discard(stream)
@@ -150,12 +196,15 @@ class CotServer:
         if self._server is not None:
             self._server.close()
         for client in list(self.clients):
-            client.close()
-        for task in list(self._tasks):
-            task.cancel()
-        for task in list(self._tasks):
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+            client.abort()  # each handler then ends by itself (cancelled, asyncio logs errors)
+        tasks = set(self._tasks)
+        if tasks:
+            _, pending = await asyncio.wait(tasks, timeout=2.0)
+            for task in pending:
+                task.cancel()
+            for task in pending:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
         if self._server is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), 2.0)
@@ -205,7 +254,7 @@ class TakServerLink:
             self._stream = _Stream(reader, writer, "tak", self.received, self.counters)
             try:
                 if self.on_connect is not None:
-                    self.on_connect(self._stream.send)
+                    self.on_connect(self._stream.welcome)
                 await self._stream.read_all()
             finally:
                 self._stream.close()
@@ -232,6 +281,7 @@ class MeshLink:
         self.received = received
         self.counters = counters
         self._receive, self._send = open_mesh_sockets(group, port, iface)
+        self.budget = _Budget(MESH_READ_RATE)
         asyncio.get_running_loop().add_reader(self._receive.fileno(), self._read)
 
     def _read(self) -> None:
@@ -245,6 +295,9 @@ class MeshLink:
                 log.warning("mesh receive failed: %s", exc)
                 return
             self.counters["bytes_received"] += len(data)
+            if not self.budget.allow(len(data)):
+                self.counters["mesh_over_budget"] += 1  # a flood: dropped before parsing
+                continue
             try:
                 event = decode_datagram(data)
             except ControlOnly:

@@ -71,6 +71,24 @@ def wait_up(log: Path) -> None:
     raise AssertionError(f"the robot did not come up; its log:\n{log.read_text()}")
 
 
+def stop_demo(proc: subprocess.Popen[str], pids: list[int], signum: int) -> None:
+    """Stop the launcher with `signum`: every process it started must be gone soon after."""
+    proc.send_signal(signum)
+    proc.wait(TIMEOUT)
+    deadline = time.monotonic() + 10
+    while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(pid) for pid in pids), "a process it started was left running"
+
+
+def kill_left(proc: subprocess.Popen[str], pids: list[int]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    for pid in pids:
+        if alive(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT])
 def test_the_demo_starts_both_robots_and_stops_them(tmp_path: Path, stop: int) -> None:
     data = tmp_path / "demo"
@@ -90,18 +108,9 @@ def test_the_demo_starts_both_robots_and_stops_them(tmp_path: Path, stop: int) -
             assert command[command.index("--data") + 1] == str(data / "nodes" / name)
             member = load_credential(cred).member
             assert f"node {member} ({name}) up" in (data / f"{name}.log").read_text()
-        proc.send_signal(stop)
-        proc.wait(TIMEOUT)
-        deadline = time.monotonic() + 10
-        while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not any(alive(pid) for pid in pids), "a robot was left running"
+        stop_demo(proc, pids, stop)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        for pid in pids:
-            if alive(pid):
-                os.kill(pid, signal.SIGKILL)
+        kill_left(proc, pids)
 
 
 def test_with_cot_the_demo_runs_the_gateway_and_a_tak_client_sees_the_robots(
@@ -124,18 +133,9 @@ def test_with_cot_the_demo_runs_the_gateway_and_a_tak_client_sees_the_robots(
             while received.count(b'type="a-f-G-E-V"') < 2:  # both robots, as TAK shows them
                 assert time.monotonic() < deadline + TIMEOUT, received[-300:]
                 received += client.recv(65536)
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(TIMEOUT)
-        deadline = time.monotonic() + 10
-        while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not any(alive(pid) for pid in pids), "a process was left running"
+        stop_demo(proc, pids, signal.SIGTERM)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        for pid in pids:
-            if alive(pid):
-                os.kill(pid, signal.SIGKILL)
+        kill_left(proc, pids)
 
 
 def _text(path: Path) -> str:

@@ -292,6 +292,7 @@ async def test_commander_keys_accept_and_dismiss_a_proposal_from_the_poi_list(
         await until(pilot, lambda: TAK_USER in nodes.keys)
         row = nodes.cells[nodes.keys.index(TAK_USER)]
         assert "Alpha · TAK via gw-1, unverified" in row[0].plain and row[2].plain == "TAK"
+        assert row[4].plain == "-"  # no store of its own to be in sync
 
         await pilot.press("y")  # refused: command not held; nothing written
         assert "assume command first" in status(app)

@@ -305,7 +305,7 @@ def node_cells(n: NodeStatus) -> list[Text | str]:
     alert = (
         Text("ALERT", style="bold white on red") if n.alert_active else Text("ok", style="green")
     )
-    if n.is_self:
+    if n.is_self or n.is_tak:  # (a TAK user has no store to be in sync)
         sync = Text("-")
     elif n.caught_up:
         sync = Text("yes", style="green")
