@@ -4,11 +4,13 @@
 JSON object (issue 15, point 7):
 
 - ``cot_lag_p99_s`` (goal <= 0.5): a POI written at a team member's node until a TAK client
-  connected to the gateway's streaming port has its event (p50 and max beside it);
+  connected to the gateway's streaming port has its event (p50 and max beside it); and
+  ``cot_lag_busy_p99_s``, the same for POIs written while the 20 entities below move;
 - ``cot_bytes_per_s``: what the gateway sends one TAK client while 20 entities (team members)
   move at 1 Hz, over a window of W s; beside it ``tak_pli_bytes_per_s``, what the same 20
   entities cost as TAK's own PLIs at 1 Hz (the size of a typical ATAK PLI, below, times 20),
-  and their ratio;
+  and their ratio; and ``gateway_cpu_fraction``, the gateway process's CPU meanwhile (of one
+  core);
 - ``tak_in_lag_p99_s`` (goal <= 0.5): a PLI sent by a TAK client until a team member's node
   (not the gateway's) holds the TAK user's new position.
 
@@ -26,6 +28,7 @@ import argparse
 import asyncio
 import json
 import math
+import os
 import re
 import statistics
 import subprocess
@@ -87,6 +90,12 @@ class TakClient:
     def close(self) -> None:
         self.task.cancel()
         self.writer.close()
+
+
+def cpu_s(pid: int) -> float:
+    """User and system CPU seconds process `pid` has used (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def summary(lags: list[float]) -> dict[str, float]:
@@ -162,15 +171,26 @@ async def run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
                           o.NodeInfo(name=node_id, role="robot", jaus_id="1.9.1"))  # fmt: skip
             await asyncio.sleep(3.0)  # their first events
             start_bytes, start = client.bytes, time.monotonic()
+            start_cpu = cpu_s(gateway.pid)
             tick = 0
+            busy: dict[str, float] = {}  # POIs written while the 20 move (every 2 s)
             while time.monotonic() - start < window:
+                if tick % 2 == 0:
+                    poi_id = o.new_id("poi")
+                    busy[f"wm.{group.replace('.', '-')}-{port}.poi.{poi_id}"] = time.time()
+                    world.add_poi(-5.0, float(tick), f"busy {tick}", poi_id=poi_id)
                 for index, node_id in enumerate(ids):
                     angle = 0.1 * tick + index
                     world.set_location(20 * math.cos(angle), 20 * math.sin(angle), angle % math.tau,
                                        node=node_id)  # fmt: skip
                 tick += 1
                 await asyncio.sleep(max(0.0, start + tick - time.monotonic()))
-            cot_bytes_per_s = (client.bytes - start_bytes) / (time.monotonic() - start)
+            elapsed = time.monotonic() - start
+            cot_bytes_per_s = (client.bytes - start_bytes) / elapsed
+            gateway_cpu = (cpu_s(gateway.pid) - start_cpu) / elapsed
+            await asyncio.sleep(1.0)
+            busy_lags = [client.seen[uid] - t for uid, t in busy.items() if uid in client.seen]
+            busy_missing = len(busy) - len(busy_lags)
             pli_bytes = len(ATAK_PLI.encode())
             log(f"20 entities at 1 Hz: {cot_bytes_per_s:.0f} B/s to one TAK client")
 
@@ -225,10 +245,13 @@ async def run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
         "cot_lag_p50_s": out["p50"],
         "cot_lag_max_s": out["max"],
         "cot_pois_missing": missing,
+        "cot_lag_busy_p99_s": summary(busy_lags)["p99"] if busy_lags else math.nan,
+        "cot_busy_pois_missing": busy_missing,
         "cot_bytes_per_s": round(cot_bytes_per_s, 1),
         "tak_pli_bytes_per_s": tak_pli,
         "cot_bytes_ratio_vs_tak_pli": round(cot_bytes_per_s / tak_pli, 3),
         "tak_pli_bytes": pli_bytes,
+        "gateway_cpu_fraction": round(gateway_cpu, 3),
         "tak_in_lag_p99_s": back["p99"],
         "tak_in_lag_p50_s": back["p50"],
         "tak_in_lag_max_s": back["max"],

@@ -181,6 +181,7 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
     from wm_cot.gateway import Gateway, GatewayError, resolve_origin
     from wm_cot.transport import CotServer, MeshLink, TakServerLink
     from wmds.aio import Node
+    from wmds.aio.sockets import is_loopback
 
     config, message, warning = sealed(config, args)
     print(f"{PROG}: {message}", file=sys.stderr, flush=True)
@@ -209,6 +210,14 @@ async def _run(args: argparse.Namespace, config: Any) -> int:
                     gateway.streams.append(server.broadcast)
                     host, port = server.address
                     links.append(f"listening tcp://{host}:{port}")
+                    if not is_loopback(host):
+                        print(
+                            f"{PROG}: warning: anyone who can reach {host}:{port} sees the team's"
+                            " picture and can send it PLIs and markers (plain TCP: no"
+                            " authentication, no encryption)",
+                            file=sys.stderr,
+                            flush=True,
+                        )
                 if args.mesh:
                     mesh = MeshLink(*args.mesh, config.iface, gateway.received, gateway.counters)
                     gateway.datagrams.append(mesh.send)

@@ -86,6 +86,7 @@ def test_it_serves_tak_clients_and_stops_cleanly_on_sigterm(team: Path, tmp_path
         _, err = proc.communicate(timeout=TIMEOUT)
         assert proc.returncode == 0, err
         assert err.rstrip().endswith("wm-cot: stopped") and "Traceback" not in err
+        assert "anyone who can reach" not in err  # loopback only: no exposure warning
     finally:
         if proc.poll() is None:
             proc.kill()

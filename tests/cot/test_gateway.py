@@ -9,7 +9,7 @@ from __future__ import annotations
 import asyncio
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from configparser import ConfigParser
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +20,7 @@ import takproto
 
 from tests.aio.conftest import MakeNode
 from tests.console.fakes import room_grid
+from tests.cot.live import ORIGIN, TIMEOUT_S, pli, until
 from wm_console.app import ConsoleApp
 from wm_console.services import ConsoleSession
 from wm_console.widgets.mapview import MapView
@@ -34,20 +35,6 @@ from wmds.services import ontology as o
 from wmds.services.grid import GridPublisher
 from wmds.services.rules import team_rules
 from wmds.services.world import WorldModel
-
-ORIGIN = MapOrigin(48.8566, 2.3522, 30.0)
-TIMEOUT_S = 10.0
-
-
-async def until(check: Callable[[], Any], what: str, timeout: float = TIMEOUT_S) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        found = check()
-        if found:
-            return found
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 @pytest.fixture(scope="module")
@@ -194,19 +181,6 @@ async def test_a_plain_tcp_client_reads_the_events_as_xml(live: Live) -> None:
         writer.close()
 
 
-def pli(uid: str, callsign: str, lat: float, lon: float, *, course: float = 0.0) -> bytes:
-    """A PLI as ATAK sends one, made with pytak's own event builder."""
-    detail = ET.Element("detail")
-    ET.SubElement(detail, "contact", {"callsign": callsign, "endpoint": "*:-1:stcp"})
-    ET.SubElement(detail, "__group", {"name": "Cyan", "role": "Team Member"})
-    ET.SubElement(detail, "track", {"course": str(course), "speed": "0.0"})
-    point = pytak.cot_point(lat=lat, lon=lon, precision=7)  # (pytak's default: 4, ~10 m)
-    event = pytak.cot_event(
-        uid=uid, stale=60, cot_type="a-f-G-U-C", how="m-g", point=point, detail=detail
-    )
-    return bytes(pytak.serialize_cot(event))
-
-
 async def test_a_tak_user_s_pli_becomes_a_member_at_every_node(live: Live) -> None:
     x, y = 40.0, -12.0
     lat, lon = to_geo(ORIGIN, x, y)
@@ -304,3 +278,44 @@ async def test_a_pytak_pli_shows_on_the_commander_s_console_map_as_from_tak(
                 await pilot.pause(0.05)
     finally:
         writer.close()
+
+
+async def test_a_poi_designated_on_the_console_reaches_pytak_and_a_plain_tcp_client(
+    live: Live, make_node: MakeNode, team: dict[str, Credential]
+) -> None:
+    mapper = await make_node("mapper", role="robot", credential=team["mapper"], rules=team_rules)
+    GridPublisher(mapper).publish(room_grid())
+    node = live.commander_node
+    app = ConsoleApp(ConsoleSession(node, node, role="commander", peer_poll=0.2))
+    worker, pytak_writer, task = await pytak_client(live.port)
+    reader, writer = await asyncio.open_connection("127.0.0.1", live.port)
+    plain = bytearray()
+
+    async def read_plain() -> None:
+        while data := await reader.read(65536):
+            plain.extend(data)
+
+    plain_task = asyncio.create_task(read_plain())
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.pause()
+            await pilot.press("a")  # assume command: the commander designates POIs
+            await until(lambda: live.commander.command_holder() is not None, "command held")
+            await pilot.press("p")
+            app.screen.query_one(MapView).move_cursor_to(6.0, 4.0)
+            await pilot.press("enter")
+            await pilot.press(*"north door", "enter")
+            pois = await until(live.commander.pois, "the POI written")
+            (poi_id,) = pois
+            uid = f"wm.t1.poi.{poi_id}"
+            event = await until(lambda: by_uid(worker.messages).get(uid), "pytak's POI")
+            assert event.detail.contact.callsign == "north door"
+            x, y = to_map(ORIGIN, event.lat, event.lon)
+            assert abs(x - pois[poi_id].x) < 0.5 and abs(y - pois[poi_id].y) < 0.5
+            await until(lambda: f'uid="{uid}"'.encode() in plain, "the plain client's POI")
+            assert b'callsign="north door"' in plain
+    finally:
+        plain_task.cancel()
+        task.cancel()
+        writer.close()
+        pytak_writer.close()

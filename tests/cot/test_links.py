@@ -23,7 +23,7 @@ import takproto
 from takproto import delimited_protobuf
 
 from tests.aio.conftest import MakeNode
-from tests.cot.test_gateway import ORIGIN, TIMEOUT_S, pli, until
+from tests.cot.live import ORIGIN, TIMEOUT_S, pli, until
 from wm_cot import gateway as gateway_module
 from wm_cot import transport
 from wm_cot.gateway import Gateway, resolve_origin
