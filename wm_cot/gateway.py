@@ -122,11 +122,13 @@ class _Encoded:
     datagram: bytes
 
 
-Send = Callable[[bytes], object]
+Send = Callable[[bytes], object]  # a link's send: queue these bytes
 
 
 class Gateway:
-    """``gateway = Gateway(node, origin, team); gateway.outputs...; await gateway.run(stop)``."""
+    """``gateway = Gateway(node, origin, team)``; then each link's send in `streams` (TCP) or
+    `datagrams` (the mesh), its callback `received`, its `welcome` on connection; then
+    ``await gateway.run(stop)``."""
 
     def __init__(
         self, node: Node, origin: MapOrigin, team: str, *, proto: str = "xml",
@@ -141,8 +143,8 @@ class Gateway:
         self.outbox = Outbox()
         self.intake = Intake(team, origin)
         self.counters: Counter[str] = Counter()
-        self.streams: list[Callable[[bytes], object]] = []  # each TCP link's broadcast
-        self.datagrams: list[Callable[[bytes], object]] = []  # the mesh's send
+        self.streams: list[Send] = []  # each TCP link's broadcast
+        self.datagrams: list[Send] = []  # the mesh's send
         self.markers: list[Marker] = []
         self._view: dict[str, object] = {}
         self._dirty: set[str] = set(OUT_TOPICS)
@@ -152,7 +154,6 @@ class Gateway:
         self._mesh_heard: dict[str, None] = {}  # uids heard on the mesh, oldest first
         self._mesh_welcomed = float("-inf")
         self._mesh_welcome_due = False
-        self.on_published: Callable[[list[CotEvent]], None] | None = None  # for benchmarks
 
     # -- out ---------------------------------------------------------------------------------
 
@@ -177,8 +178,6 @@ class Gateway:
                 datagram(encoded.datagram)
         self.counters["events_sent"] += len(events)
         self._published = time.monotonic()
-        if events and self.on_published is not None:
-            self.on_published(events)
         return events
 
     def _world_view(self) -> WorldView:
