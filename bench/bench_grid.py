@@ -7,10 +7,15 @@ range, log-odds occupancy, so cells take graded values 2..98 as in a probabilist
 virtual clock) publishes the tiles that changed into an in-memory topic, which records them.
 
 Figures (all codecs measured in this run, on the same changed tiles; ``codec`` is the one we
-publish, the default of `wmds.services.tilecodec`: ``zstd1d``, zstd level 1 with the shipped
-dictionary, unless the dictionary cannot be loaded):
+publish, the default of `wmds.services.tilecodec`: ``zstdq5``, occupancy floored to multiples
+of 5 then zstd level 1 with its shipped dictionary, unless that cannot be loaded):
 - ``tile_bytes_ratio_vs_zlib6``: bytes of the tile records we publish (key + msgpack of the
-  value, default codec) over the same records with their data compressed by zlib level 6;
+  value, default codec) over the same records with the mapper's cells (before any flooring)
+  compressed by zlib level 6, as a lossless zlib-6 publisher would send them;
+- ``lossy``: whether the default codec changes cells; then ``tile_bytes_ratio_vs_zlib6_same_cells``
+  is the ratio against zlib-6 of the cells we carry (floored, so the difference is the entropy
+  coder alone), ``max_cell_loss`` the most occupancy points a cell lost, and ``thresholds_kept``
+  whether every test ``cell >= t`` (t = 0, 5, .., 100) answers the same on every decoded tile;
 - ``tile_data_ratio_vs_zlib6``: the same for the compressed ``data`` field alone;
 - ``encode_cpu_ratio_vs_zlib6``: CPU time of encoding those tiles with the default codec over
   zlib6 (same wrapper, `wmds.services.tilecodec.encode_tile`, which for ``zstd1d`` compresses
@@ -51,7 +56,16 @@ import numpy.typing as npt
 from wmds.core.ids import Value
 from wmds.services import tilecodec
 from wmds.services.grid import GridMeta, GridPublisher, OccupancyGrid
-from wmds.services.tilecodec import ZLIB6, ZSTD1, default_codec, encode_tile, zstd_available
+from wmds.services.tilecodec import (
+    LOSSLESS,
+    ZLIB6,
+    ZSTD1,
+    ZSTDQ5,
+    decode_tile,
+    default_codec,
+    encode_tile,
+    zstd_available,
+)
 
 SIZE = 400  # cells a side
 RESOLUTION = 0.05  # m per cell
@@ -232,15 +246,17 @@ def explore(seed: int, quick: bool, trinary: bool = False) -> dict[str, Any]:
     codec = default_codec()
     publisher = GridPublisher(topic, max_rate_hz=RATE_HZ, codec=codec, clock=clock)
     tiles: list[tuple[str, Value, npt.NDArray[np.int8]]] = []
+    originals: dict[int, npt.NDArray[np.int8]] = {}  # index in topic.writes: the mapper's cells
     started = time.perf_counter()
     for x, y in path:
         mapper.scan(x, y)
         grid = OccupancyGrid(meta, mapper.cells(trinary))
         before = len(topic.writes)
         publisher.publish(grid)
-        for key, value in topic.writes[before:]:
+        for index, (key, value) in enumerate(topic.writes[before:], before):
             if key.startswith("/tiles/"):
                 tiles.append((key, value, grid.tile(value["tx"], value["ty"]).copy()))
+                originals[index] = tiles[-1][2]
         clock.now += 1.0 / RATE_HZ
     publisher.flush()
     seconds = len(path) / RATE_HZ
@@ -249,8 +265,11 @@ def explore(seed: int, quick: bool, trinary: bool = False) -> dict[str, Any]:
         f" {len(tiles)} tile records, {int(np.count_nonzero(mapper.seen))} cells seen"
     )
     ours = sum(record_bytes(key, value) for key, value in topic.writes)
-    theirs = sum(record_bytes(key, value) for key, value in _with_codec(topic.writes, ZLIB6))
-    plain = sum(record_bytes(key, value) for key, value in _with_codec(topic.writes, ZSTD1))
+    zlib6 = _with_codec(topic.writes, ZLIB6, originals)
+    theirs = sum(record_bytes(key, value) for key, value in zlib6)
+    same_cells = sum(record_bytes(k, v) for k, v in _with_codec(topic.writes, ZLIB6, {}))
+    plain = sum(record_bytes(k, v) for k, v in _with_codec(topic.writes, ZSTD1, originals))
+    decoded = [(cells, _decode_ours(value)) for _, value, cells in tiles]
     data_ours = sum(len(value["data"]) for _, value, _ in tiles)
     data_theirs = sum(len(encode_tile(cells, ZLIB6)) for _, _, cells in tiles)
     data_plain = sum(len(encode_tile(cells, ZSTD1)) for _, _, cells in tiles)
@@ -270,6 +289,16 @@ def explore(seed: int, quick: bool, trinary: bool = False) -> dict[str, Any]:
         "record_bytes": ours,
         "record_bytes_zlib6": theirs,
         "tile_bytes_ratio_vs_zlib6": round(ours / theirs, 4),
+        "lossy": codec not in LOSSLESS,
+        "tile_bytes_ratio_vs_zlib6_same_cells": round(ours / same_cells, 4),
+        "max_cell_loss": max(
+            int((cells.astype(int) - back)[cells >= 0].max(initial=0)) for cells, back in decoded
+        ),
+        "thresholds_kept": all(
+            np.array_equal(back >= t, cells >= t)
+            for cells, back in decoded
+            for t in range(0, 101, 5)
+        ),
         "tile_data_ratio_vs_zlib6": round(data_ours / data_theirs, 4),
         "tile_bytes_ratio_zstd1_vs_zlib6": round(plain / theirs, 4),
         "tile_data_ratio_zstd1_vs_zlib6": round(data_plain / data_theirs, 4),
@@ -283,20 +312,21 @@ def explore(seed: int, quick: bool, trinary: bool = False) -> dict[str, Any]:
     }
 
 
-def _with_codec(writes: list[tuple[str, Value]], codec: str) -> list[tuple[str, Value]]:
-    """The same records with tile data re-encoded in `codec` (the baseline)."""
+def _with_codec(
+    writes: list[tuple[str, Value]], codec: str, originals: dict[int, npt.NDArray[np.int8]]
+) -> list[tuple[str, Value]]:
+    """The same records with tile data re-encoded in `codec` (the baseline): the mapper's cells
+    of each write in `originals`, else the cells our record decodes to."""
     result = []
-    for key, value in writes:
+    for index, (key, value) in enumerate(writes):
         if key.startswith("/tiles/"):
-            cells = _decode_ours(value)
+            cells = originals[index] if index in originals else _decode_ours(value)
             value = {**value, "codec": codec, "data": encode_tile(cells, codec)}
         result.append((key, value))
     return result
 
 
 def _decode_ours(value: Value) -> npt.NDArray[np.int8]:
-    from wmds.services.tilecodec import decode_tile
-
     return decode_tile(value["codec"], value["data"], value["rows"], value["cols"])
 
 
@@ -325,11 +355,15 @@ def cpu_ratio(tiles: list[npt.NDArray[np.int8]], codec: str, rounds: int) -> dic
 
 
 def dictionary_setup_ms() -> float | None:
-    """CPU ms to read, check and digest the shipped dictionary once (None: not available)."""
+    """CPU ms to read, check and digest the default codec's shipped dictionary once (None: not
+    available)."""
     import zstandard
 
     started = time.process_time()
-    raw = tilecodec._load_dictionary()
+    if default_codec() == ZSTDQ5:
+        raw = tilecodec._load_q5_dictionary()
+    else:
+        raw = tilecodec._load_dictionary()
     if raw is None:
         return None
     zdict = zstandard.ZstdCompressionDict(raw)
@@ -386,6 +420,8 @@ def main() -> None:
             "tile_bytes_ratio_zstd1_vs_zlib6",
             "tile_data_ratio_zstd1_vs_zlib6",
             "encode_cpu_ratio_zstd1_vs_zlib6",
+            "tile_bytes_ratio_vs_zlib6_same_cells",
+            "thresholds_kept",
         )
     }
     result["dictionary_setup_ms"] = dictionary_setup_ms()

@@ -20,7 +20,9 @@ Method (also stated in the "method" key of the output):
 
 Our nodes are sealed with the real team key (TeamSealer, ChaCha20-Poly1305) unless
 ``--insecure``; they use the defaults of `NodeConfig` but for a private multicast group and
-port on 127.0.0.1. Child processes are this file run with ``--child ROLE``.
+port on 127.0.0.1. Child processes are this file run with ``--child ROLE``. ``--loop uvloop``
+runs our children on uvloop (`wmds.aio.loop`; the default is asyncio's loop, as `wmds run`);
+``--profile DIR`` runs them under ``py-spy record`` (bench/profile/top_frames.py reads it).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import os
 import random
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -53,6 +56,9 @@ from live_nodes import (  # noqa: E402
     private_group,
     run_parent,
 )
+
+from wmds.aio.loop import CHOICES, LoopChoiceError, loop_name  # noqa: E402
+from wmds.aio.loop import run as run_loop  # noqa: E402
 
 TOPIC = "bench"
 
@@ -417,6 +423,9 @@ def child_zenoh_ping(args: argparse.Namespace) -> int:
 # -- the parent -----------------------------------------------------------------------------
 
 
+PROFILE_DIR: Path | None = None  # --profile: our children run under `py-spy record`
+
+
 @contextlib.contextmanager
 def children(common: list[str]) -> Iterator[Callable[..., ChildProcess]]:
     """``spawn(role, *args)`` starts this file as ``--child role``; all are closed at exit."""
@@ -424,6 +433,12 @@ def children(common: list[str]) -> Iterator[Callable[..., ChildProcess]]:
 
     def spawn(role: str, *extra: str) -> ChildProcess:
         command = [sys.executable, str(Path(__file__).resolve()), "--child", role]
+        if PROFILE_DIR is not None and role.startswith("ours-"):
+            # --nonblocking: py-spy reads the stacks without stopping the child, so the
+            # profile does not add its own pauses to the latencies it explains.
+            out = PROFILE_DIR / f"{role}.txt"
+            spy = [str(Path(sys.executable).with_name("py-spy")), "record", "--nonblocking"]
+            command = [*spy, "--format", "raw", "--rate", "500", "-o", str(out), "--", *command]
         child = ChildProcess([*command, *common, *extra], cwd=ROOT, label=f"child {role}")
         spawned.append(child)
         return child
@@ -432,6 +447,9 @@ def children(common: list[str]) -> Iterator[Callable[..., ChildProcess]]:
         yield spawn
     finally:
         for child in spawned:
+            if PROFILE_DIR is not None:  # let py-spy write its file (a SIGTERM loses it)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    child.proc.wait(timeout=30)
             child.close()
 
 
@@ -496,6 +514,11 @@ def private_net() -> list[str]:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    global PROFILE_DIR
+    if args.profile:
+        PROFILE_DIR = Path(args.profile).resolve()
+        PROFILE_DIR.mkdir(parents=True, exist_ok=True)
+    loop = loop_name(args.loop)
     quick = args.quick
     samples = 200 if quick else 1000
     rate = 20.0
@@ -503,7 +526,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     idle_s = 10.0 if quick else 30.0
     tmp = Path(tempfile.mkdtemp(prefix="wmds-bench-"))
     try:
-        common = ["--data", str(tmp), "--timeout", "20", "--sync", args.sync]
+        common = ["--data", str(tmp), "--timeout", "20", "--sync", args.sync, "--loop", loop]
         sealed = not args.insecure
         if sealed:
             from wmds.security import resolve_team_key
@@ -585,6 +608,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         out.update(costs)
     out["quick"] = quick
     out["sync"] = args.sync
+    out["loop"] = loop
     out["method"] = (
         "latency = from just before a put until the watcher (subscriber) of another process"
         " sees it, both read time.monotonic_ns() (CLOCK_MONOTONIC: one clock for the"
@@ -625,6 +649,17 @@ def main(argv: list[str] | None = None) -> int:
         help="our nodes without member credentials (the development mode: no signatures)",
     )
     parser.add_argument("--batch", type=int, default=500, help="put_many batch size (ours)")
+    parser.add_argument(
+        "--loop",
+        choices=CHOICES,
+        default=None,
+        help="our nodes' event loop (as WMDS_LOOP; default asyncio, as `wmds run`)",
+    )
+    parser.add_argument(
+        "--profile",
+        metavar="DIR",
+        help="run our children under `py-spy record` (raw stacks in DIR/ours-*.txt)",
+    )
     parser.add_argument("--child", help=argparse.SUPPRESS)
     for option in ("--data", "--group", "--team-key", "--team-dir"):
         parser.add_argument(option, help=argparse.SUPPRESS)
@@ -633,6 +668,12 @@ def main(argv: list[str] | None = None) -> int:
     for option in ("--rate", "--timeout", "--duration"):
         parser.add_argument(option, type=float, default=0.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    try:
+        loop_name(args.loop)
+    except LoopChoiceError as exc:
+        parser.error(str(exc))
+    if args.profile and not Path(sys.executable).with_name("py-spy").exists():
+        parser.error("--profile needs py-spy beside this Python (pip install py-spy)")
     if args.child:
         roles = {
             "ours-echo": child_ours_echo,
@@ -640,7 +681,7 @@ def main(argv: list[str] | None = None) -> int:
             "idle": child_idle,
         }
         if args.child in roles:
-            return asyncio.run(roles[args.child](args))
+            return run_loop(roles[args.child](args), loop=args.loop)
         if args.child == "zenoh-echo":
             return child_zenoh_echo(args)
         if args.child == "zenoh-ping":

@@ -26,6 +26,12 @@ plain zstd 1): its entropy tables are those of one mapper's values, hence the sp
     python bench/train_tile_dict.py            # writes wmds/services/tile_dict.zstd
     python bench/train_tile_dict.py --check    # retrains and compares with the shipped file
     python bench/train_tile_dict.py --validate # retrains, sizes on the held-out seed 3
+    python bench/train_tile_dict.py --q5 [--check | --validate]  # the same for "zstdq5"
+
+``--q5``: the dictionary of the lossy codec ``"zstdq5"`` (wmds/services/tile_dict_q5.zstd, ID
+0x9D1F), trained the same way on the same tiles with their cells floored to multiples of 5 as
+that codec stores them (`wmds.services.tilecodec.Q5_TABLE`); --validate compares its sizes with
+zlib 6 of the tiles before flooring.
 
 Changing the dictionary changes what ``"zstd1d"`` means: tiles stored with the old one would no
 longer decode. A new dictionary needs a new codec name (and the old one kept for decoding).
@@ -52,7 +58,7 @@ from wm_robots.agent import MapperAgent, MapperConfig, MapperMode
 from wm_robots.sim import RobotSim
 from wm_robots.world import load_world, spawn_pose
 from wmds.services.grid import GridMeta, GridPublisher, OccupancyGrid
-from wmds.services.tilecodec import ZLIB6, decode_tile
+from wmds.services.tilecodec import Q5_TABLE, ZLIB6, decode_tile
 
 OUT = Path(__file__).resolve().parents[1] / "wmds" / "services" / "tile_dict.zstd"
 SEEDS = (1, 2)  # training runs per clamp; seed 3 is held out (--validate)
@@ -67,6 +73,8 @@ TRINARY = (65, 25)  # occupied / free thresholds (percent) of ROS map_saver's tr
 MAP_HZ = 1.0  # map publishes per simulated second (wm_robots.runner's default)
 DICT_SIZE = 2048  # bytes
 DICT_ID = 0x9D1E  # fixed, in zstd's unreserved range (32768 .. 2**31 - 1)
+OUT_Q5 = OUT.with_name("tile_dict_q5.zstd")
+DICT_ID_Q5 = 0x9D1F
 LEVEL = 1
 
 
@@ -157,15 +165,15 @@ def samples(seeds: tuple[int, ...] = SEEDS, seconds: float = EXPLORE_S) -> list[
     return graded + [trinary(tile) for tile in graded]
 
 
-def train(tiles: list[bytes], size: int = DICT_SIZE) -> bytes:
+def train(tiles: list[bytes], size: int = DICT_SIZE, dict_id: int = DICT_ID) -> bytes:
     # Single-threaded, fixed k/d: the fast-cover trainer is then deterministic.
     trained = zstandard.train_dictionary(
-        size, tiles, k=1000, d=8, f=20, steps=0, threads=1, level=LEVEL, dict_id=DICT_ID
+        size, tiles, k=1000, d=8, f=20, steps=0, threads=1, level=LEVEL, dict_id=dict_id
     )
     return trained.as_bytes()
 
 
-def validate(data: bytes) -> None:
+def validate(data: bytes, table: bytes | None = None) -> None:
     """Bytes of the held-out seed's tiles with the dictionary (and plain zstd 1) over zlib 6."""
     zdict = zstandard.ZstdCompressionDict(data)
     ours = zstandard.ZstdCompressor(
@@ -176,9 +184,10 @@ def validate(data: bytes) -> None:
         graded = mapper_tiles(VALIDATION_SEED, clamp, EXPLORE_S)
         for name, tiles in (("graded", graded), ("trinary", [trinary(t) for t in graded])):
             base = sum(len(zlib.compress(t, 6)) for t in tiles)
+            ours_bytes = sum(len(ours.compress(t.translate(table))) for t in tiles)
             print(
                 f"held-out seed {VALIDATION_SEED}, clamp {clamp}, {name}: {len(tiles)} tiles,"
-                f" dictionary {sum(len(ours.compress(t)) for t in tiles) / base:.4f},"
+                f" dictionary {ours_bytes / base:.4f},"
                 f" plain {sum(len(plain.compress(t)) for t in tiles) / base:.4f} x zlib 6"
             )
 
@@ -190,10 +199,16 @@ def main() -> None:
     parser.add_argument(
         "--validate", action="store_true", help="size against zlib 6 on the held-out seed"
     )
+    parser.add_argument("--q5", action="store_true", help='the dictionary of "zstdq5"')
     args = parser.parse_args()
-    data = train(samples())
+    table = Q5_TABLE if args.q5 else None
+    if args.q5 and args.out == OUT:
+        args.out = OUT_Q5
+    data = train(
+        [t.translate(table) for t in samples()], dict_id=DICT_ID_Q5 if args.q5 else DICT_ID
+    )
     if args.validate:
-        validate(data)
+        validate(data, table)
         return
     digest = hashlib.sha256(data).hexdigest()[:16]
     if args.check:
@@ -201,7 +216,7 @@ def main() -> None:
         print(f"retrained {len(data)} bytes, sha256 {digest}: {'same' if same else 'DIFFERENT'}")
         raise SystemExit(0 if same else 1)
     args.out.write_bytes(data)
-    print(f"wrote {args.out} ({len(data)} bytes, dict id {DICT_ID}, sha256 {digest})")
+    print(f"wrote {args.out} ({len(data)} bytes, sha256 {digest})")
 
 
 if __name__ == "__main__":

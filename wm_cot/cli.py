@@ -164,7 +164,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             format=f"{PROG}: %(message)s",
             stream=sys.stderr,
         )
-        return asyncio.run(_run(args, config))
+        from wmds.aio.loop import run as run_loop  # asyncio's loop, or WMDS_LOOP's
+
+        return run_loop(_run(args, config))
     except UsageError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -210,7 +210,9 @@ def _main(args: argparse.Namespace, prog: str) -> int:
         format=f"{prog}: %(message)s",
         stream=sys.stderr,
     )
-    return asyncio.run(_run(args, prog, world, config))
+    from wmds.aio.loop import run as run_loop  # asyncio's loop, or WMDS_LOOP's
+
+    return run_loop(_run(args, prog, world, config))
 
 
 async def _run(args: argparse.Namespace, prog: str, world: Any, config: Any) -> int:

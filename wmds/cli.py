@@ -313,7 +313,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         format="wmds run: %(message)s",
         stream=sys.stderr,
     )
-    return asyncio.run(_run(args, config))
+    from wmds.aio.loop import run as run_loop  # asyncio's loop, or WMDS_LOOP's
+
+    return run_loop(_run(args, config))
 
 
 async def _run(args: argparse.Namespace, config: Any) -> int:

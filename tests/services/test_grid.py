@@ -83,7 +83,9 @@ def sample_grid(meta: GridMeta, seed: int = 1) -> OccupancyGrid:
     rng = np.random.default_rng(seed)
     grid = OccupancyGrid(meta)
     known = rng.random(grid.data.shape) < 0.4
-    grid.data[known] = rng.integers(0, 101, size=int(known.sum()))
+    # Multiples of 5: the default codec ("zstdq5") floors occupancy to them, so these grids
+    # travel exactly (tests/services/test_tilecodec.py tests the flooring itself).
+    grid.data[known] = rng.integers(0, 21, size=int(known.sum())) * 5
     return grid
 
 
@@ -325,7 +327,7 @@ async def test_held_grid_is_flushed_by_the_timer() -> None:
     grid.data[0, 0] = 0
     publisher.publish(grid)
     for i in range(1, 6):
-        grid.data[i, 40] = i
+        grid.data[i, 40] = 5 * i
         publisher.publish(grid)
     assert publisher.pending
     await eventually(lambda: not publisher.pending, timeout=2.0, what="the timer flush")
@@ -451,7 +453,7 @@ async def test_grid_published_on_one_node_is_assembled_on_another(make_node: Mak
         updates = subscriber.updates()
         for step in range(6):  # a robot revealing the map
             x, y = 40 + 60 * step, 200
-            grid.data[y - 30 : y + 30, x - 30 : x + 30] = rng.integers(0, 101, (60, 60))
+            grid.data[y - 30 : y + 30, x - 30 : x + 30] = rng.integers(0, 21, (60, 60)) * 5
             publisher.publish(grid)
             await asyncio.sleep(0.06)
         publisher.flush()

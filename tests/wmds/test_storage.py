@@ -7,6 +7,7 @@ never be reused, even when the writer is killed with SIGKILL in the middle of a 
 
 from __future__ import annotations
 
+import logging
 import random
 import sqlite3
 import tempfile
@@ -21,8 +22,22 @@ from tests.helpers import run_and_kill
 from tests.wmds.strategies import small_keys, values
 from wmds.core import Dot, Knowledge, Record, Replica, ReplicaConfig, VersionVector
 from wmds.core.ids import origin_of
-from wmds.storage import SCHEMA_VERSION, SqliteStorage, StorageError, open_replica, persist
-from wmds.storage.rows import knowledge_from_rows, knowledge_rows, record_from_row, record_row
+from wmds.storage import (
+    APPLICATION_ID,
+    SCHEMA_VERSION,
+    SqliteStorage,
+    StorageError,
+    open_replica,
+    persist,
+)
+from wmds.storage.rows import (
+    knowledge_from_rows,
+    knowledge_rows,
+    new_packer,
+    record_from_row,
+    record_row,
+    record_rows,
+)
 
 TOPICS = frozenset({"objects", "poses", "alerts"})
 WINNER_ONLY = frozenset({"poses"})
@@ -282,6 +297,12 @@ def test_row_encoding_round_trips() -> None:
     written = b.put("objects", "/k", {"v": 3}, 0, context=stale)
     assert written.context.dots == {Dot("a", 7), Dot("c", 4)}
     assert record_from_row(*record_row(written)) == written
+    # One reused packer gives the bytes `packb` gives, after a value it refused too.
+    pack = new_packer()
+    with pytest.raises(TypeError):
+        pack({"x": object()})
+    batch = [record, tombstone, written]
+    assert record_rows(batch, pack) == [record_row(r) for r in batch]
     knowledge = Knowledge.of_dots([Dot("a", 1), Dot("a", 2), Dot("a", 5), Dot("a", 6), Dot("b", 9)])
     encoded = knowledge_rows(knowledge)
     assert knowledge_from_rows((o, base, blob) for o, (base, blob) in encoded.items()) == knowledge
@@ -472,6 +493,168 @@ def test_a_store_of_schema_1_is_upgraded_and_keeps_its_records(tmp_path: Path) -
     assert signed.signature is None
 
 
+# The store as schema 2 made it (the DDL of that version, verbatim): a rowid records table,
+# with its key and an index on (topic, key) beside it.
+SCHEMA_2 = (
+    "CREATE TABLE meta (name TEXT PRIMARY KEY, value NOT NULL)",
+    "CREATE TABLE counters (topic TEXT PRIMARY KEY, counter INTEGER NOT NULL)",
+    "CREATE TABLE records ("
+    " topic TEXT NOT NULL, origin TEXT NOT NULL, counter INTEGER NOT NULL, key TEXT NOT NULL,"
+    " value BLOB, context BLOB NOT NULL, signature BLOB, PRIMARY KEY (topic, origin, counter))",
+    "CREATE INDEX records_by_key ON records (topic, key)",
+    "CREATE TABLE knowledge ("
+    " topic TEXT NOT NULL, origin TEXT NOT NULL, base INTEGER NOT NULL, exceptions BLOB,"
+    " PRIMARY KEY (topic, origin))",
+)
+ALL_RECORDS = "SELECT * FROM records ORDER BY topic, origin, counter"
+
+
+def schema_2_store(path: Path, many: int = 0) -> dict[str, dict[str, object]]:
+    """Make at `path` a store of schema 2 holding puts, siblings, tombstones and `many` more
+    records; return the snapshot of the replica that wrote it."""
+    source = path.with_name("source.db")
+    a, storage = open_replica(source, config("a"))
+    b = Replica(config("b"))
+    a.put("objects", "/o/1", {"name": "crate"}, 0)
+    a.put("objects", "/o/2", {"bin": b"\x00\xff"}, 0)
+    a.delete("objects", "/o/2", 0)
+    a.store("objects").apply(b.put("objects", "/o/1", {"name": "box"}, 0))
+    a.put("alerts", "/alert/1", {"text": "low battery"}, 0)
+    a.put_many("poses", [(f"/robot/{i}", {"x": float(i)}) for i in range(many)], 0)
+    persist(a, storage)
+    storage.close()
+    conn = sqlite3.connect(path)
+    for statement in SCHEMA_2:
+        conn.execute(statement)
+    conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+    conn.execute("ATTACH DATABASE ? AS source", (str(source),))
+    for table in ("meta", "counters", "records", "knowledge"):
+        conn.execute(f"INSERT INTO {table} SELECT * FROM source.{table}")
+    conn.execute("UPDATE meta SET value = 2 WHERE name = 'schema'")
+    conn.commit()
+    conn.execute("DETACH DATABASE source")
+    conn.close()
+    source.unlink()
+    return snapshot(a)
+
+
+def layout(path: Path) -> tuple[int, bool, list[str]]:
+    """The schema version of a closed store, whether its records table is WITHOUT ROWID, and
+    the indexes of that table and tables other than the store's four."""
+    (schema,) = rows(path, "SELECT value FROM meta WHERE name = 'schema'")[0]
+    ((sql,),) = rows(path, "SELECT sql FROM sqlite_master WHERE name = 'records'")
+    others = rows(
+        path,
+        "SELECT name FROM sqlite_master WHERE tbl_name = 'records' AND type = 'index'"
+        " OR type = 'table' AND name NOT IN ('meta', 'counters', 'records', 'knowledge')",
+    )
+    return schema, sql.endswith("WITHOUT ROWID"), sorted(name for (name,) in others)
+
+
+OLD_LAYOUT = (2, False, ["records_by_key", "sqlite_autoindex_records_1"])
+NEW_LAYOUT = (SCHEMA_VERSION, True, [])
+
+
+def test_a_store_of_schema_2_is_upgraded_once_and_keeps_every_record(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Opening a store of schema 2 rebuilds its records table WITHOUT ROWID (no index left),
+    logging one line; the rows are the same, the replica loaded from it the same."""
+    path = tmp_path / "a.db"
+    before = schema_2_store(path)
+    signature = bytes(range(64))
+    conn = sqlite3.connect(path)
+    conn.execute("UPDATE records SET signature = ? WHERE key = '/alert/1'", (signature,))
+    conn.commit()
+    conn.close()
+    old_rows = rows(path, ALL_RECORDS)
+    assert layout(path) == OLD_LAYOUT
+    with caplog.at_level(logging.INFO, logger="wmds.storage"):
+        after = reopen(path, config("a"))
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{path}: upgrading the store from schema 2 to {SCHEMA_VERSION} (once)"
+    ]
+    assert layout(path) == NEW_LAYOUT
+    assert rows(path, ALL_RECORDS) == old_rows
+    assert after["objects"] == before["objects"] and after["poses"] == before["poses"]
+    (alert,) = after["alerts"]["records"]  # type: ignore[misc]
+    assert alert.signature == signature
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="wmds.storage"):
+        assert reopen(path, config("a")) == after  # once: nothing more to do, nothing said
+    assert not caplog.records
+    with SqliteStorage(path) as storage:
+        storage.check()
+        assert storage.topics() == ["alerts", "objects"]
+
+
+MIGRATING = Path(__file__).with_name("migrating_opener.py")
+
+
+@pytest.mark.parametrize("stop", ["CREATE", "INSERT", "DROP", "ALTER", "UPDATE", "begin"])
+def test_a_kill_during_the_upgrade_leaves_the_old_store_or_the_new(
+    tmp_path: Path, stop: str
+) -> None:
+    """SIGKILL the opener of a schema-2 store inside each statement of its upgrade (blocked
+    there), or at a random moment after the upgrade began: the file is then the old store
+    or the new one, never a mix, with every record; the next opening upgrades it."""
+    path = tmp_path / "a.db"
+    before = schema_2_store(path, many=3000)
+    old_rows = rows(path, ALL_RECORDS)
+    delay = random.Random(stop).uniform(0.0, 0.03) if stop == "begin" else 0.0
+    lines = run_and_kill([str(MIGRATING), str(path), stop], 1, delay)
+    if stop != "begin":
+        assert lines == [f"in {stop}\n"]  # killed inside the statement, before the commit
+        assert layout(path) == OLD_LAYOUT
+    assert layout(path) in (OLD_LAYOUT, NEW_LAYOUT)
+    assert rows(path, ALL_RECORDS) == old_rows
+    assert reopen(path, config("a")) == before
+    assert layout(path) == NEW_LAYOUT
+    assert rows(path, ALL_RECORDS) == old_rows
+
+
+def test_a_batch_saved_at_once_is_the_file_of_the_same_writes_saved_one_by_one(
+    tmp_path: Path,
+) -> None:
+    """The same writes (puts, overwrites, deletes, received records) saved in one save or
+    one save each leave the same rows; the batch is one transaction."""
+    b = Replica(config("b"))
+    received = [b.put("objects", f"/b/{i}", {"i": i}, 0) for i in range(5)]
+
+    def write(replica: Replica, save: Any) -> None:
+        for i in range(40):
+            replica.put("objects", f"/o/{i % 25}", {"i": i, "b": bytes([i])}, 0)
+            save()
+        replica.put_many("poses", [(f"/p/{i}", {"x": i}) for i in range(30)], 0)
+        save()
+        for i in range(0, 25, 3):
+            replica.delete("objects", f"/o/{i}", 0)
+            save()
+        for record in received:
+            replica.store("objects").apply(record)
+            save()
+
+    one, storage_one = open_replica(tmp_path / "one.db", config("a"))
+    with storage_one:
+        write(one, lambda: persist(one, storage_one))
+    batch, storage_batch = open_replica(tmp_path / "batch.db", config("a"))
+    statements: list[str] = []
+    with storage_batch:
+        write(batch, lambda: None)
+        storage_batch._conn.set_trace_callback(statements.append)  # type: ignore[union-attr]
+        persist(batch, storage_batch)
+        storage_batch._conn.set_trace_callback(None)  # type: ignore[union-attr]
+    assert statements.count("BEGIN IMMEDIATE") == 1 and statements[-1] == "COMMIT"
+    for query in (
+        ALL_RECORDS,
+        "SELECT * FROM counters ORDER BY topic",
+        "SELECT * FROM knowledge ORDER BY topic, origin",
+    ):
+        assert rows(tmp_path / "one.db", query) == rows(tmp_path / "batch.db", query), query
+    assert record_count(tmp_path / "batch.db", "poses") == 30
+    assert reopen(tmp_path / "one.db", config("a")) == reopen(tmp_path / "batch.db", config("a"))
+
+
 def test_corrupt_pages_are_a_storage_error(tmp_path: Path) -> None:
     path = tmp_path / "a.db"
     a, storage = open_replica(path, config("a"))
@@ -500,7 +683,9 @@ def test_corrupt_row_is_a_storage_error(tmp_path: Path) -> None:
     conn.execute("UPDATE records SET value = x'c1'")
     conn.commit()
     conn.close()
-    with pytest.raises(StorageError, match=r"a\.db is corrupt: record row \d+ of topic 'objects'"):
+    with pytest.raises(
+        StorageError, match=r"a\.db is corrupt: record row \('a', 1\) of topic 'objects'"
+    ):
         open_replica(path, config("a"))
 
 

@@ -44,7 +44,14 @@ from wmds.core.events import KeyChanged
 from wmds.core.ids import Value
 from wmds.services import ontology
 from wmds.services.store import ChangeStream, TopicStore, WorldStore
-from wmds.services.tilecodec import TileCodecError, decode_tile, default_codec, encode_tile
+from wmds.services.tilecodec import (
+    ZSTDQ5,
+    TileCodecError,
+    decode_tile,
+    default_codec,
+    encode_tile,
+    quantise,
+)
 
 log = logging.getLogger("wmds.services.grid")
 
@@ -387,6 +394,7 @@ class GridPublisher:
         self._timer: asyncio.TimerHandle | None = None
         self._meta: GridMeta | None = None
         self._sent: Grid | None = None  # cells as last written
+        self._floored: Grid | None = None  # as subscribers decode them (codec "zstdq5")
         self._written: set[TileIndex] | None = None  # tile keys held in the store
         self.stats = PublishStats()
 
@@ -460,12 +468,17 @@ class GridPublisher:
         else:
             tiles = changed_tiles(meta, grid.data, self._sent)
             stale = []
+        floored = self._floored_changes(grid, tiles, retile) if self._codec == ZSTDQ5 else None
+        if floored is not None:
+            tiles = list(floored)
         for tx, ty in tiles:
             items.append((tile_key(tx, ty), encode_tile_value(grid, tx, ty, self._codec)))
         self._put(items)
         for tx, ty in stale:
             self._topic.delete(tile_key(tx, ty))
         self._written = (written - set(stale)) | set(tiles)
+        if floored is not None:
+            self._commit_floored(grid, floored, retile)
         self._meta, self._sent = meta, grid.data.copy()
         stats = self.stats
         stats.metas += retile
@@ -474,6 +487,34 @@ class GridPublisher:
         stats.bytes += sum(len(value["data"]) for key, value in items if key != META_KEY)
         stats.publishes += bool(items or stale)
         return tiles
+
+    def _floored_changes(
+        self, grid: OccupancyGrid, tiles: list[TileIndex], retile: bool
+    ) -> dict[TileIndex, Grid]:
+        """Of the `tiles` whose cells changed, those whose floored cells ("zstdq5") changed,
+        with them: a change within 5 points of occupancy sends nothing."""
+        import numpy as np
+
+        previous = None if retile else self._floored
+        changed = {}
+        for index in tiles:
+            cells = quantise(grid.tile(*index))
+            if previous is None or not np.array_equal(
+                cells, previous[grid.meta.tile_slices(*index)]
+            ):
+                changed[index] = cells
+        return changed
+
+    def _commit_floored(
+        self, grid: OccupancyGrid, written: dict[TileIndex, Grid], retile: bool
+    ) -> None:
+        """Remember the floored cells of the tiles just written (all of them on re-tiling)."""
+        import numpy as np
+
+        if retile or self._floored is None:
+            self._floored = np.full(grid.data.shape, UNKNOWN, np.int8)
+        for index, cells in written.items():
+            self._floored[grid.meta.tile_slices(*index)] = cells
 
     def _put(self, items: list[tuple[str, Value]]) -> None:
         if not items:

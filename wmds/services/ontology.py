@@ -86,7 +86,7 @@ PoiStatus = Literal["open", "assigned", "visited", "removed"]
 CommandKind = Literal["goto_poi", "snapshot", "initial_pose", "explore", "stop"]
 AckState = Literal["accepted", "refused", "in_progress", "done", "failed"]
 RobotMode = Literal["idle", "teleop", "navigating", "exploring", "stopped"]
-Codec = Literal["zstd1d", "zstd1", "zlib6"]
+Codec = Literal["zstdq5", "zstd1d", "zstd1", "zlib6"]
 AnnotationKind = Literal["cell", "region"]
 AnnotationLabel = Literal["hazard", "blocked", "text"]
 

@@ -2,9 +2,22 @@
 
 A tile is a 2-D int8 (or uint8) numpy array, stored as its row-major bytes, compressed:
 
+- ``"zstdq5"``, the default, lossy: each occupancy 0..100 floored to a multiple of 5 (-1,
+  unknown, kept), then Zstandard level 1 with a second shipped dictionary (``tile_dict_q5.zstd``,
+  2 KB, trained by ``bench/train_tile_dict.py --q5`` on the simulator's tiles so floored, never
+  on bench/bench_grid.py's map). What it loses: up to 4 points of occupancy, always toward
+  free; what it keeps: every test ``cell >= t`` or ``cell < t`` with `t` a multiple of 5 (the
+  console's occupied 65, the planner's obstacle 50, exploration's free 25, localisation's 65)
+  answers the same on the decoded cells, unknown stays unknown, and a thresholded map
+  (0 / 100 / -1) is unchanged. A test ``cell <= t`` may not (26..29 decode as 25). int8 tiles
+  only. Measured (docs/performance.md): in bench/bench_grid.py 0.89x zlib-6 record bytes on the
+  graded map, 1.08x on the thresholded one, at 0.2-0.3x zlib-6's CPU (the flooring is one
+  `bytes.translate` pass); 0.90-0.93x on the simulator's own map traffic. No lossless zstd
+  setting reached 1.05x on the graded map under 0.35x CPU;
 - ``"zstd1d"``: Zstandard level 1 with the dictionary shipped with the code
   (``tile_dict.zstd`` next to this module, 2 KB, trained by bench/train_tile_dict.py on the
-  tiles the robot simulator's mapper publishes). The default: a changed 64x64 tile compresses
+  tiles the robot simulator's mapper publishes). The default before ``"zstdq5"``, and its
+  fallback when that dictionary cannot be loaded: a changed 64x64 tile compresses
   to a few hundred bytes, where a plain frame pays its entropy tables and cold start; the
   dictionary carries both. Measured: 0.99x zlib-6 size on the simulator's tiles (plain zstd 1:
   1.12x); in bench/bench_grid.py 1.07x on the thresholded map (plain: 1.24x) but still 1.10x
@@ -17,12 +30,14 @@ A tile is a 2-D int8 (or uint8) numpy array, stored as its row-major bytes, comp
   missing or does not match (logged once), and the default of earlier versions;
 - ``"zlib6"``: zlib level 6, the fallback when the `zstandard` package cannot be imported.
 
-`decode_tile` accepts all three, checks the decoded size against the tile's ``rows`` x ``cols``
-before inflating anything (a zstd frame must declare its content size; zlib output is capped),
-and raises `TileCodecError` with a readable reason for any bad input. Codec objects are kept
-per thread (zstandard compressors must not be shared by concurrent threads); the dictionary
-file is read once, on first use, and numpy is imported with the first tile (not at import: a
-console with no map yet does without it).
+`decode_tile` accepts all four (a ``"zstdq5"`` tile decodes to its floored cells), checks the
+decoded size against the tile's ``rows`` x ``cols`` before inflating anything (a zstd frame must
+declare its content size; zlib output is capped), and raises `TileCodecError` with a readable
+reason for any bad input: a node of an earlier version, which does not know ``"zstdq5"``, counts
+such a tile as malformed (`GridSubscriber.problems` names the codec) and keeps the rest.
+Codec objects are kept per thread (zstandard compressors must not be shared by concurrent
+threads); each dictionary file is read once, on first use, and numpy is imported with the
+first tile (not at import: a console with no map yet does without it).
 """
 
 from __future__ import annotations
@@ -43,10 +58,13 @@ try:  # the fallback codec keeps the grid working where zstandard is not install
 except ImportError:  # pragma: no cover - depends on the environment
     _zstd = None
 
+ZSTDQ5: Final = "zstdq5"
 ZSTD1D: Final = "zstd1d"
 ZSTD1: Final = "zstd1"
 ZLIB6: Final = "zlib6"
-CODECS: Final = (ZSTD1D, ZSTD1, ZLIB6)
+CODECS: Final = (ZSTDQ5, ZSTD1D, ZSTD1, ZLIB6)
+LOSSLESS: Final = (ZSTD1D, ZSTD1, ZLIB6)  # decode to exactly the cells encoded
+QUANTUM: Final = 5  # ``"zstdq5"`` floors occupancy to multiples of this (percent)
 TILE_CELLS_MAX: Final = 1 << 22  # cells of one tile (2048 x 2048): refuse anything larger
 
 # The dictionary of "zstd1d" (bench/train_tile_dict.py writes it): its file, ID and SHA-256.
@@ -54,6 +72,14 @@ TILE_DICT_FILE: Final = "tile_dict.zstd"
 TILE_DICT_ID: Final = 0x9D1E
 TILE_DICT_SHA256: Final = "cadb0f54f14b5576e0cc71cd277c3ed8a2c04858b185bbe41dfce5bccb876adc"
 TILE_DICT_BYTES_MAX: Final = 16 * 1024
+# The dictionary of "zstdq5" (bench/train_tile_dict.py --q5 writes it).
+Q5_DICT_FILE: Final = "tile_dict_q5.zstd"
+Q5_DICT_ID: Final = 0x9D1F
+Q5_DICT_SHA256: Final = "7e572c038ad0f877f416907864ee8081bff6e84fb17d56e827e9b4f06b1730ea"
+
+# bytes.translate table of the floor to QUANTUM: int8 cells as their unsigned bytes; negative
+# ones (-1, unknown) are kept.
+Q5_TABLE: Final = bytes(v - v % QUANTUM if v < 128 else v for v in range(256))
 
 log = logging.getLogger(__name__)
 _local = threading.local()
@@ -72,42 +98,66 @@ def dictionary_available() -> bool:
     return _zstd is not None and _dictionary() is not None
 
 
+def q5_dictionary_available() -> bool:
+    """True when ``"zstdq5"`` can be used: zstandard imports and its dictionary loads."""
+    return _zstd is not None and _q5_dictionary() is not None
+
+
 def default_codec() -> str:
-    """``"zstd1d"`` when zstandard imports and the shipped dictionary loads, else ``"zstd1"``
-    (zstandard without the dictionary), else ``"zlib6"``."""
+    """``"zstdq5"`` when zstandard imports and its dictionary loads, else ``"zstd1d"`` (the
+    lossless dictionary), else ``"zstd1"`` (zstandard without a dictionary), else ``"zlib6"``."""
     if _zstd is None:
         return ZLIB6
+    if _q5_dictionary() is not None:
+        return ZSTDQ5
     return ZSTD1D if _dictionary() is not None else ZSTD1
 
 
 def _load_dictionary() -> bytes | None:
-    """The bytes of the shipped dictionary, None (logged) if missing or not the expected one."""
+    """The bytes of the ``"zstd1d"`` dictionary, None (logged) if missing or not the expected
+    one."""
+    return _read_dictionary(TILE_DICT_FILE, TILE_DICT_SHA256, TILE_DICT_ID, ZSTD1)
+
+
+def _load_q5_dictionary() -> bytes | None:
+    """The bytes of the ``"zstdq5"`` dictionary, None (logged) if missing or not the expected
+    one."""
+    return _read_dictionary(Q5_DICT_FILE, Q5_DICT_SHA256, Q5_DICT_ID, ZSTD1D)
+
+
+def _read_dictionary(name: str, sha256: str, expected_id: int, instead: str) -> bytes | None:
     if _zstd is None:
         return None
     try:
-        data = resources.files(__package__ or "wmds.services").joinpath(TILE_DICT_FILE)
+        data = resources.files(__package__ or "wmds.services").joinpath(name)
         raw = data.read_bytes()
     except (OSError, ValueError) as exc:
-        log.warning("tile dictionary %s cannot be read (%s): using %s", TILE_DICT_FILE, exc, ZSTD1)
+        log.warning("tile dictionary %s cannot be read (%s): using %s", name, exc, instead)
         return None
-    if len(raw) > TILE_DICT_BYTES_MAX or hashlib.sha256(raw).hexdigest() != TILE_DICT_SHA256:
-        log.warning("tile dictionary %s is not the expected one: using %s", TILE_DICT_FILE, ZSTD1)
+    if len(raw) > TILE_DICT_BYTES_MAX or hashlib.sha256(raw).hexdigest() != sha256:
+        log.warning("tile dictionary %s is not the expected one: using %s", name, instead)
         return None
     try:
         dict_id = _zstd.ZstdCompressionDict(raw).dict_id()
     except _zstd.ZstdError as exc:  # pragma: no cover - the hash matched a valid dictionary
-        log.warning("tile dictionary %s is corrupt (%s): using %s", TILE_DICT_FILE, exc, ZSTD1)
+        log.warning("tile dictionary %s is corrupt (%s): using %s", name, exc, instead)
         return None
-    if dict_id != TILE_DICT_ID:  # pragma: no cover - the hash matched the expected dictionary
-        log.warning("tile dictionary %s has ID %d: using %s", TILE_DICT_FILE, dict_id, ZSTD1)
+    if dict_id != expected_id:  # pragma: no cover - the hash matched the expected dictionary
+        log.warning("tile dictionary %s has ID %d: using %s", name, dict_id, instead)
         return None
     return raw
 
 
 @functools.cache
 def _dictionary() -> bytes | None:
-    """The shipped dictionary, loaded once (None: unavailable, ``"zstd1d"`` is not used)."""
+    """The ``"zstd1d"`` dictionary, loaded once (None: unavailable, the codec is not used)."""
     return _load_dictionary()
+
+
+@functools.cache
+def _q5_dictionary() -> bytes | None:
+    """The ``"zstdq5"`` dictionary, loaded once (None: unavailable, the codec is not used)."""
+    return _load_q5_dictionary()
 
 
 if TYPE_CHECKING:
@@ -115,6 +165,15 @@ if TYPE_CHECKING:
     import numpy.typing as npt
 
     Tile = npt.NDArray[np.int8] | npt.NDArray[np.uint8]
+
+
+def quantise(tile: npt.NDArray[np.int8]) -> npt.NDArray[np.int8]:
+    """The cells ``"zstdq5"`` stores for int8 `tile`: occupancy floored to a multiple of
+    `QUANTUM`, negative cells (unknown) kept."""
+    import numpy as np
+
+    raw = np.ascontiguousarray(tile, dtype=np.int8).tobytes().translate(Q5_TABLE)
+    return np.frombuffer(raw, dtype=np.int8).reshape(tile.shape).copy()
 
 
 def encode_tile(tile: Tile, codec: str | None = None) -> bytes:
@@ -129,10 +188,13 @@ def encode_tile(tile: Tile, codec: str | None = None) -> bytes:
     if tile.size == 0 or tile.size > TILE_CELLS_MAX:
         raise TileCodecError(f"a tile must hold 1 to {TILE_CELLS_MAX} cells, not {tile.size}")
     raw = tile.tobytes(order="C")
-    if codec == ZSTD1D:
-        return _zstd_dict_compressor().compress(raw)
-    if codec == ZSTD1:
-        return _zstd_compressor().compress(raw)
+    if codec == ZSTDQ5:
+        if tile.dtype != np.int8:
+            raise TileCodecError(f"tile codec {ZSTDQ5!r} quantises occupancy: int8 tiles only")
+        # One C pass over the bytes: cheaper than a numpy lookup (which widens the indices).
+        return _compressor(ZSTDQ5).compress(raw.translate(Q5_TABLE))
+    if codec in (ZSTD1D, ZSTD1):
+        return _compressor(codec).compress(raw)
     if codec == ZLIB6:
         return zlib.compress(raw, 6)
     raise TileCodecError(f"unknown tile codec {codec!r} (known: {', '.join(CODECS)})")
@@ -159,10 +221,9 @@ def decode_tile(
     if cells > TILE_CELLS_MAX:
         raise TileCodecError(f"a tile of {rows} x {cols} cells is over {TILE_CELLS_MAX} cells")
     payload = bytes(data)
-    if codec == ZSTD1D:
-        raw = _zstd_decode(payload, cells, ZSTD1D)
-    elif codec == ZSTD1:
-        raw = _zstd_decode(payload, cells, ZSTD1)
+    if codec in (ZSTDQ5, ZSTD1D, ZSTD1):
+        assert isinstance(codec, str)
+        raw = _zstd_decode(payload, cells, codec)
     elif codec == ZLIB6:
         raw = _zlib_decode(payload, cells)
     else:
@@ -177,7 +238,7 @@ def _zstd_decode(payload: bytes, cells: int, codec: str) -> bytes:
         raise TileCodecError(
             f"tile codec {codec!r} needs the zstandard package, not installed here"
         )
-    decompressor = _zstd_dict_decompressor() if codec == ZSTD1D else _zstd_decompressor()
+    decompressor = _decompressor(codec)
     try:
         size = _zstd.frame_content_size(payload)
     except _zstd.ZstdError as exc:
@@ -203,52 +264,52 @@ def _zlib_decode(payload: bytes, cells: int) -> bytes:
     return raw
 
 
-def _zstd_compressor() -> Any:
-    compressor = getattr(_local, "compressor", None)
-    if compressor is None:
-        assert _zstd is not None
-        compressor = _local.compressor = _zstd.ZstdCompressor(level=1, write_content_size=True)
-    return compressor
+# -- this thread's zstd objects, per codec -----------------------------------------------------
 
 
-def _zstd_decompressor() -> Any:
-    decompressor = getattr(_local, "decompressor", None)
-    if decompressor is None:
-        assert _zstd is not None
-        decompressor = _local.decompressor = _zstd.ZstdDecompressor()
-    return decompressor
-
-
-def _thread_dictionary() -> Any:
-    """This thread's `ZstdCompressionDict` of the shipped dictionary (TileCodecError if none)."""
-    zdict = getattr(_local, "dictionary", None)
+def _thread_dictionary(codec: str) -> Any:
+    """This thread's `ZstdCompressionDict` for `codec` (TileCodecError if not loaded here)."""
+    dicts: dict[str, Any] = _local.__dict__.setdefault("dictionaries", {})
+    zdict = dicts.get(codec)
     if zdict is None:
-        raw = _dictionary()
+        name, raw = (
+            (Q5_DICT_FILE, _q5_dictionary()) if codec == ZSTDQ5 else (TILE_DICT_FILE, _dictionary())
+        )
         if _zstd is None or raw is None:
             raise TileCodecError(
-                f"tile codec {ZSTD1D!r} needs the dictionary {TILE_DICT_FILE}, not loaded here"
+                f"tile codec {codec!r} needs the dictionary {name}, not loaded here"
             )
-        zdict = _local.dictionary = _zstd.ZstdCompressionDict(raw)
+        zdict = dicts[codec] = _zstd.ZstdCompressionDict(raw)
     return zdict
 
 
-def _zstd_dict_compressor() -> Any:
-    compressor = getattr(_local, "dict_compressor", None)
+def _compressor(codec: str) -> Any:
+    compressors: dict[str, Any] = _local.__dict__.setdefault("compressors", {})
+    compressor = compressors.get(codec)
     if compressor is None:
-        zdict = _thread_dictionary()  # TileCodecError without zstandard or the dictionary
-        assert _zstd is not None
-        zdict.precompute_compress(level=1)
-        compressor = _local.dict_compressor = _zstd.ZstdCompressor(
-            level=1, dict_data=zdict, write_content_size=True, write_dict_id=False
-        )
+        # TileCodecError without the dictionary (or without zstandard, which it needs)
+        zdict = None if codec == ZSTD1 else _thread_dictionary(codec)
+        if _zstd is None:
+            raise TileCodecError(f"tile codec {codec!r} needs the zstandard package")
+        if zdict is None:
+            compressor = _zstd.ZstdCompressor(level=1, write_content_size=True)
+        else:
+            zdict.precompute_compress(level=1)
+            compressor = _zstd.ZstdCompressor(
+                level=1, dict_data=zdict, write_content_size=True, write_dict_id=False
+            )
+        compressors[codec] = compressor
     return compressor
 
 
-def _zstd_dict_decompressor() -> Any:
-    decompressor = getattr(_local, "dict_decompressor", None)
+def _decompressor(codec: str) -> Any:
+    decompressors: dict[str, Any] = _local.__dict__.setdefault("decompressors", {})
+    decompressor = decompressors.get(codec)
     if decompressor is None:
-        zdict = _thread_dictionary()
         assert _zstd is not None
-        decompressor = _zstd.ZstdDecompressor(dict_data=zdict)
-        _local.dict_decompressor = decompressor
+        if codec == ZSTD1:
+            decompressor = _zstd.ZstdDecompressor()
+        else:
+            decompressor = _zstd.ZstdDecompressor(dict_data=_thread_dictionary(codec))
+        decompressors[codec] = decompressor
     return decompressor

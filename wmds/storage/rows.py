@@ -1,15 +1,16 @@
 """Row encoding for the storage layer: records and knowledge to SQLite values and back.
 
 Pure functions, no SQL. Values and contexts are msgpack BLOBs (the codec's `packb`, so bytes
-stay bytes); a tombstone's value is NULL, so an empty object ``{}`` is never mistaken for one.
-Knowledge exceptions are stored as inclusive runs ``[first, last, first, last, ...]`` (NULL when
-there are none). Decoding checks types and ranges and raises `RowError` (a `ValueError`) on
-anything a WMDS never writes; the SQLite backend turns it into a `StorageError` naming the file.
+stay bytes; `record_rows` takes a reused packer from `new_packer`, byte for byte the same); a
+tombstone's value is NULL, so an empty object ``{}`` is never mistaken for one. Knowledge
+exceptions are stored as inclusive runs ``[first, last, first, last, ...]`` (NULL when there are
+none). Decoding checks types and ranges and raises `RowError` (a `ValueError`) on anything a
+WMDS never writes; the SQLite backend turns it into a `StorageError` naming the file.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import msgpack
@@ -28,21 +29,37 @@ RecordRow = tuple[str, str, int, str, bytes | None, bytes, bytes | None]
 KnowledgeRow = tuple[int, bytes | None]
 
 
+Pack = Callable[[object], bytes]
+
+
 class RowError(ValueError):
     """A stored row does not hold what a WMDS writes."""
 
 
-def record_row(record: Record) -> RecordRow:
-    value = None if record.value is None else packb(record.value)
+def new_packer() -> Pack:
+    """A packer giving what `packb` gives, without making one per value; not thread-safe:
+    one per storage (a storage's connection is used from one thread)."""
+    return msgpack.Packer(use_bin_type=True).pack
+
+
+def record_row(record: Record, pack: Pack = packb) -> RecordRow:
+    value = None if record.value is None else pack(record.value)
+    dot = record.dot
+    context = record.context
     return (
         record.topic,
-        record.dot.node,
-        record.dot.counter,
+        dot.node,
+        dot.counter,
         record.key,
         value,
-        packb(_context_blob(record.context)),
+        pack(context.counters() if not context.dots else _context_blob(context)),
         record.signature,
     )
+
+
+def record_rows(records: Iterable[Record], pack: Pack) -> list[RecordRow]:
+    """The rows of a batch of records (one `executemany`)."""
+    return [record_row(record, pack) for record in records]
 
 
 def _context_blob(context: VersionVector) -> object:

@@ -43,15 +43,20 @@ Rules this module keeps:
   replaces the topic's rows with the store's state: the file never mixes two stores of a topic.
   The same holds for any store `save` has not loaded or saved before.
 
-Schema (version 1): ``meta(name, value)`` holds ``format='wmds'``, ``schema``, ``node_id``,
+Schema (version 3): ``meta(name, value)`` holds ``format='wmds'``, ``schema``, ``node_id``,
 ``seal_mark`` (decimal text: it may reach 2**64), ``seal_sender`` (a member's, see
 `claim_node_id`), ``epoch``, ``running`` and ``incarnation``;
-``counters(topic, counter)``; ``records(topic, origin, counter, key, value, context)`` keyed by
-the dot, indexed by ``(topic, key)``; ``knowledge(topic, origin, base, exceptions)``.
+``counters(topic, counter)``; ``records(topic, origin, counter, key, value, context,
+signature)``, a ``WITHOUT ROWID`` table clustered on its key ``(topic, origin, counter)`` (the
+topic and the dot), with no other index; ``knowledge(topic, origin, base, exceptions)``. A store
+of an older schema is upgraded when it is opened, in one transaction (a crash in the middle
+leaves it as it was), logging one line: schema 1 had no ``signature``, schema 2 a rowid
+``records`` table with an index on ``(topic, key)``.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sqlite3
 from collections.abc import Iterator
@@ -74,11 +79,14 @@ from wmds.storage.rows import (
     RowError,
     knowledge_from_rows,
     knowledge_rows,
+    new_packer,
     record_from_row,
-    record_row,
+    record_rows,
 )
 
-SCHEMA_VERSION = 2  # 2: records carry their writer's signature (NULL for unsigned ones)
+# 2: records carry their writer's signature (NULL for unsigned ones); 3: the records table is
+# clustered on its primary key (WITHOUT ROWID), with no other index.
+SCHEMA_VERSION = 3
 FORMAT = "wmds"
 APPLICATION_ID = 0x574D4453  # "WMDS", in the SQLite header: `file` and tools can tell it is ours
 
@@ -94,21 +102,51 @@ SEAL_MARK_MAX = 2**64  # a mark is the next counter to use: 2**64 when all are u
 WAL_CHECKPOINT_PAGES = 400  # of the 4 KiB pages: 1.6 MiB, under WAL_RESERVE
 
 _TABLES = ("meta", "counters", "records", "knowledge")
+
+
+def _records_table(name: str) -> str:
+    # Rows are found by their dot or their topic only: the primary key is the table (one
+    # b-tree to write per row, not a rowid table plus the key's index).
+    return (
+        f"CREATE TABLE {name} ("
+        " topic TEXT NOT NULL, origin TEXT NOT NULL, counter INTEGER NOT NULL, key TEXT NOT NULL,"
+        " value BLOB, context BLOB NOT NULL, signature BLOB, PRIMARY KEY (topic, origin, counter))"
+        " WITHOUT ROWID"
+    )
+
+
 _SCHEMA = (
     "CREATE TABLE meta (name TEXT PRIMARY KEY, value NOT NULL)",
     "CREATE TABLE counters (topic TEXT PRIMARY KEY, counter INTEGER NOT NULL)",
-    "CREATE TABLE records ("
-    " topic TEXT NOT NULL, origin TEXT NOT NULL, counter INTEGER NOT NULL, key TEXT NOT NULL,"
-    " value BLOB, context BLOB NOT NULL, signature BLOB, PRIMARY KEY (topic, origin, counter))",
-    "CREATE INDEX records_by_key ON records (topic, key)",
+    _records_table("records"),
     "CREATE TABLE knowledge ("
     " topic TEXT NOT NULL, origin TEXT NOT NULL, base INTEGER NOT NULL, exceptions BLOB,"
     " PRIMARY KEY (topic, origin))",
 )
 
 _INSERT_RECORD = "INSERT OR REPLACE INTO records VALUES (?, ?, ?, ?, ?, ?, ?)"
-# Schema upgrades, applied in order to a store of an older schema (one transaction).
-_MIGRATIONS = {1: ("ALTER TABLE records ADD COLUMN signature BLOB",)}
+# Schema upgrades, applied in order to a store of an older schema, all in the one transaction
+# that also sets the new version: a crash leaves the old store or the new one, never neither.
+_MIGRATIONS = {
+    1: ("ALTER TABLE records ADD COLUMN signature BLOB",),
+    2: (  # a table cannot change its storage in place: copied (the index goes with the old)
+        _records_table("records_v3"),
+        "INSERT INTO records_v3 SELECT topic, origin, counter, key, value, context, signature"
+        " FROM records",
+        "DROP TABLE records",
+        "ALTER TABLE records_v3 RENAME TO records",
+    ),
+}
+# The topics of the records by a seek per topic (not a scan of every row), then those of the
+# other tables.
+_TOPICS = (
+    "WITH RECURSIVE record_topics(topic) AS ("
+    " SELECT min(topic) FROM records UNION ALL"
+    " SELECT (SELECT min(topic) FROM records WHERE topic > record_topics.topic)"
+    " FROM record_topics WHERE topic IS NOT NULL)"
+    " SELECT topic FROM record_topics WHERE topic IS NOT NULL"
+    " UNION SELECT topic FROM counters UNION SELECT topic FROM knowledge ORDER BY 1"
+)
 _DELETE_RECORD = "DELETE FROM records WHERE topic = ? AND origin = ? AND counter = ?"
 _UPSERT_KNOWLEDGE = "INSERT OR REPLACE INTO knowledge VALUES (?, ?, ?, ?)"
 _DELETE_KNOWLEDGE = "DELETE FROM knowledge WHERE topic = ? AND origin = ?"
@@ -116,6 +154,9 @@ _UPSERT_COUNTER = (
     "INSERT INTO counters VALUES (?, ?)"
     " ON CONFLICT (topic) DO UPDATE SET counter = max(counter, excluded.counter)"
 )
+
+
+log = logging.getLogger("wmds.storage")
 
 
 class SqliteStorage:
@@ -146,6 +187,7 @@ class SqliteStorage:
         self._knowledge: dict[str, dict[str, KnowledgeRow]] = {}  # knowledge rows as on disk
         self._pending: Changes | None = None  # changes of a failed save, written by the next one
         self._run_begun = False  # `begin_run` marked the file in use: `close` unmarks it
+        self._pack = new_packer()
         self._conn: sqlite3.Connection | None = None
         self._schema = SCHEMA_VERSION  # of the file, once `_check_format` has read it
         _create_private(self.path)
@@ -298,10 +340,7 @@ class SqliteStorage:
         """Every topic the file holds rows of (records, knowledge or a counter)."""
         conn = self._open_conn()
         with self._errors("reading"):
-            rows = conn.execute(
-                "SELECT topic FROM counters UNION SELECT topic FROM knowledge"
-                " UNION SELECT topic FROM records ORDER BY 1"
-            ).fetchall()
+            rows = conn.execute(_TOPICS).fetchall()
         return [topic for (topic,) in rows]
 
     def load_into(self, replica: Replica) -> list[str]:
@@ -403,15 +442,16 @@ class SqliteStorage:
         conn = self._open_conn()
         with self._errors(f"loading topic {topic!r}"), self._transaction(conn, "BEGIN"):
             records = []
-            for rowid, *row in conn.execute(
-                "SELECT rowid, origin, counter, key, value, context, signature FROM records"
+            for row in conn.execute(
+                "SELECT origin, counter, key, value, context, signature FROM records"
                 " WHERE topic = ?",
                 (topic,),
             ):
                 try:
                     records.append(record_from_row(topic, *row))
                 except RowError as exc:
-                    raise self._corrupt(f"record row {rowid} of topic {topic!r}", exc) from None
+                    where = f"record row ({row[0]!r}, {row[1]!r}) of topic {topic!r}"
+                    raise self._corrupt(where, exc) from None
             stored = conn.execute(
                 "SELECT origin, base, exceptions FROM knowledge WHERE topic = ?", (topic,)
             ).fetchall()
@@ -486,7 +526,7 @@ class SqliteStorage:
                 _DELETE_RECORD, [(topic, dot.node, dot.counter) for dot in dirty.removed]
             )
         if dirty.added:
-            conn.executemany(_INSERT_RECORD, [record_row(r) for r in dirty.added.values()])
+            conn.executemany(_INSERT_RECORD, record_rows(dirty.added.values(), self._pack))
         if dirty.counter:
             conn.execute(_UPSERT_COUNTER, (topic, store.counter))
         if dirty.knowledge or disk is None:
@@ -498,7 +538,7 @@ class SqliteStorage:
     ) -> dict[str, KnowledgeRow]:
         """Make the topic's rows hold exactly `store`'s state (a store not seen before)."""
         conn.execute("DELETE FROM records WHERE topic = ?", (topic,))
-        conn.executemany(_INSERT_RECORD, [record_row(r) for r in store.records()])
+        conn.executemany(_INSERT_RECORD, record_rows(store.records(), self._pack))
         conn.execute(_UPSERT_COUNTER, (topic, store.counter))
         return self._write_knowledge(conn, topic, store.knowledge, None)
 
@@ -646,10 +686,16 @@ class SqliteStorage:
         with self._transaction(conn):
             if conn.execute("SELECT count(*) FROM sqlite_master WHERE type='table'").fetchone()[0]:
                 # Ours, checked by `_check_format`: brought up to this schema.
-                for version in range(self._schema, SCHEMA_VERSION):
+                old = self._schema
+                if old < SCHEMA_VERSION:
+                    log.info(
+                        "%s: upgrading the store from schema %d to %d (once)",
+                        self.path, old, SCHEMA_VERSION,
+                    )  # fmt: skip
+                for version in range(old, SCHEMA_VERSION):
                     for statement in _MIGRATIONS[version]:
                         conn.execute(statement)
-                if self._schema < SCHEMA_VERSION:
+                if old < SCHEMA_VERSION:
                     conn.execute(
                         "UPDATE meta SET value = ? WHERE name = 'schema'", (SCHEMA_VERSION,)
                     )
