@@ -578,3 +578,24 @@ def test_encode_fragments_is_encode_fragment_of_each_piece(data, chunk_size, sen
         for index in (0, len(pieces) - 1):
             chunk = big[index * size : (index + 1) * size]
             assert pieces[index] == encode_fragment(Fragment("s", 1, index, len(pieces), chunk))
+
+
+@given(records_messages())
+def test_a_batch_packs_each_item_as_msgpack_packb_does(message):
+    """encode_records packs with one packer per batch: the bytes are packb's, item by item
+    (the wire format does not change with how it is packed)."""
+    from wmds.core import codec
+
+    one_packer = msgpack.Packer(use_bin_type=True).pack
+    for record in message.records:
+        origin = record.dot.node
+        assert codec._record_items(record, 3, origin, one_packer) == [
+            msgpack.packb(item, use_bin_type=True)
+            for item in (
+                record.key,
+                record.value,
+                3,
+                codec._context_item(record.context, origin),
+                *([record.signature] if record.signature is not None else []),
+            )
+        ]

@@ -7,7 +7,7 @@ Every datagram is a msgpack array ``[version, type, sender, ...]``. `decode` rai
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import msgpack
@@ -258,7 +258,10 @@ def encode_records(
     numbers run from `seq` upwards, one per message returned.
     """
     ordered = sorted(records, key=lambda r: r.dot)
-    prefix_parts = [packb(VERSION), packb(T_RECORDS), packb(sender), packb(topic), packb(req_id)]
+    # One packer for the whole batch (msgpack.packb makes one, with its buffer, per call);
+    # local, so encoding stays thread-safe. Output is byte-identical.
+    pack = msgpack.Packer(use_bin_type=True).pack
+    prefix_parts = [pack(VERSION), pack(T_RECORDS), pack(sender), pack(topic), pack(req_id)]
     fixed = _ARRAY_HEADER_MAX + sum(len(p) for p in prefix_parts) + 9 + _ARRAY_HEADER_MAX
     messages: list[bytes] = []
     runs: list[tuple[tuple[str, bool], list[bytes]]] = []  # (origin, signed), items
@@ -272,16 +275,16 @@ def encode_records(
         body = bytearray(_array_header(7))
         for part in prefix_parts:
             body += part
-        body += packb(seq + len(messages))
+        body += pack(seq + len(messages))
         body += _array_header(len(runs))
         for (origin, signed), items in runs:
             body += _array_header(3 if signed else 2)
-            body += packb(origin)
+            body += pack(origin)
             body += _array_header(len(items))
             for item in items:
                 body += item
             if signed:
-                body += packb(SIGNED_STRIDE)
+                body += pack(SIGNED_STRIDE)
         messages.append(bytes(body))
         runs = []
         size = fixed
@@ -291,15 +294,15 @@ def encode_records(
         run = (origin, record.signature is not None)
         new_run = not runs or runs[-1][0] != run
         delta = record.dot.counter if new_run else record.dot.counter - last_counter
-        items = _record_items(record, delta, origin)
+        items = _record_items(record, delta, origin, pack)
         # A new run adds a 2- or 3-array header, the origin, an items-array header and the
         # stride of a signed run.
-        run_cost = len(packb(origin)) + 2 * _ARRAY_HEADER_MAX + 1
+        run_cost = len(pack(origin)) + 2 * _ARRAY_HEADER_MAX + 1
         cost = sum(len(i) for i in items) + (run_cost if new_run else 0)
         if runs and size + cost > max_size:
             flush()
             new_run = True
-            items = _record_items(record, record.dot.counter, origin)
+            items = _record_items(record, record.dot.counter, origin, pack)
             cost = sum(len(i) for i in items) + run_cost
         if new_run:
             runs.append((run, []))
@@ -310,17 +313,19 @@ def encode_records(
     return messages
 
 
-def _record_items(record: Record, delta: int, origin: str) -> list[bytes]:
+def _record_items(
+    record: Record, delta: int, origin: str, pack: Callable[[object], bytes] = packb
+) -> list[bytes]:
     """The encoded elements of one record in a run: key, value, counter delta, context, and
     in a signed run the signature."""
     items = [
-        packb(record.key),
-        packb(record.value),
-        packb(delta),
-        packb(_context_item(record.context, origin)),
+        pack(record.key),
+        pack(record.value),
+        pack(delta),
+        pack(_context_item(record.context, origin)),
     ]
     if record.signature is not None:
-        items.append(packb(record.signature))
+        items.append(pack(record.signature))
     return items
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import functools
 import hashlib
 import json
 import re
@@ -159,10 +160,15 @@ def verify_signature(public_key: bytes, payload: bytes, signature: bytes) -> boo
     ):
         return False
     try:
-        Ed25519PublicKey.from_public_bytes(public_key).verify(signature, bytes(payload))
+        _public_key(public_key).verify(signature, bytes(payload))
     except (InvalidSignature, ValueError):
         return False
     return True
+
+
+@functools.lru_cache(maxsize=1024)  # a team's members' keys: parsed once, not per record
+def _public_key(raw: bytes) -> Ed25519PublicKey:
+    return Ed25519PublicKey.from_public_bytes(raw)
 
 
 def public_key_of(private_key: Ed25519PrivateKey) -> bytes:
