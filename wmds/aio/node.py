@@ -169,7 +169,7 @@ class Node:
         self._timer_when: float | None = None
         self._spins = 0
         self._save_failing = False
-        self._save_handle: asyncio.TimerHandle | None = None
+        self._save_handle: asyncio.Handle | None = None
         self._last_now = float("-inf")
         self._last_write = float("-inf")
         self._watchers: dict[str, list[Watch]] = {}
@@ -781,6 +781,12 @@ class Node:
             self._save_handle = self._loop.call_later(SAVE_DELAY, self._on_save_due)
 
     def _on_save_due(self) -> None:
+        # The timer can fire in the loop turn of a reception whose watchers were just woken:
+        # saving one turn later lets them have the records before the commit (issue 16).
+        assert self._loop is not None
+        self._save_handle = self._loop.call_soon(self._save_due)
+
+    def _save_due(self) -> None:
         self._save_handle = None
         replica = self._replica
         if replica is None or self._state not in ("started", "stopping"):
