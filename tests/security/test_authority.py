@@ -15,6 +15,7 @@ from typing import Any
 
 import msgpack
 import pytest
+from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from hypothesis import given
 from hypothesis import strategies as st
@@ -612,3 +613,25 @@ def test_bad_revocation_values() -> None:
         revocation_from_value(certificate_value(cert()))
     with pytest.raises(AuthorityError, match="revocation"):
         revocation_from_value({"revocation": cert().to_bytes()})
+
+
+@given(st.binary(max_size=300), st.integers(0, 63), st.integers(1, 255))
+def test_the_check_agrees_with_openssl_on_our_signatures_and_tampered_ones(
+    payload: bytes, where: int, flip: int
+) -> None:
+    """`verify_signature` runs on libsodium (PyNaCl, faster) while members sign with
+    `cryptography` (OpenSSL): both must give the same verdicts."""
+    key = Ed25519PrivateKey.generate()
+    public = key.public_key()
+    raw = public.public_bytes_raw()
+    signature = key.sign(payload)
+    assert verify_signature(raw, payload, signature)
+    tampered = bytearray(signature)
+    tampered[where] ^= flip
+    try:
+        public.verify(bytes(tampered), payload)
+        openssl = True
+    except InvalidSignature:
+        openssl = False
+    assert verify_signature(raw, payload, bytes(tampered)) is openssl
+    assert not verify_signature(raw, payload + b"x", signature)

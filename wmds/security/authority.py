@@ -30,8 +30,9 @@ from types import MappingProxyType
 from typing import Any
 
 import msgpack
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+from nacl.exceptions import BadSignatureError, CryptoError
+from nacl.signing import VerifyKey
 
 from wmds.core.codec import MAX_COUNTER, TEXT_MAX, packb
 from wmds.core.errors import ValidationError, WmdsError
@@ -160,15 +161,17 @@ def verify_signature(public_key: bytes, payload: bytes, signature: bytes) -> boo
     ):
         return False
     try:
-        _public_key(public_key).verify(signature, bytes(payload))
-    except (InvalidSignature, ValueError):
+        _verify_key(public_key).verify(bytes(payload), signature)
+    except (BadSignatureError, CryptoError, ValueError, TypeError):
         return False
     return True
 
 
 @functools.lru_cache(maxsize=1024)  # a team's members' keys: parsed once, not per record
-def _public_key(raw: bytes) -> Ed25519PublicKey:
-    return Ed25519PublicKey.from_public_bytes(raw)
+def _verify_key(raw: bytes) -> VerifyKey:
+    # libsodium (PyNaCl) checks a signature in about half the time OpenSSL (cryptography)
+    # takes on this machine, and it runs for every record a node receives (issue 16)
+    return VerifyKey(raw)
 
 
 def public_key_of(private_key: Ed25519PrivateKey) -> bytes:
