@@ -635,3 +635,10 @@ def test_the_check_agrees_with_openssl_on_our_signatures_and_tampered_ones(
         openssl = False
     assert verify_signature(raw, payload, bytes(tampered)) is openssl
     assert not verify_signature(raw, payload + b"x", signature)
+
+
+@given(st.binary(max_size=300))
+def test_a_credential_signs_as_openssl_would(payload: bytes) -> None:
+    """Members sign with libsodium: Ed25519 is deterministic, so the signature is the very
+    one `cryptography` (OpenSSL) makes with the same key."""
+    assert credential().sign(payload) == MEMBER_KEY.sign(payload)

@@ -32,7 +32,7 @@ from typing import Any
 import msgpack
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from nacl.exceptions import BadSignatureError, CryptoError
-from nacl.signing import VerifyKey
+from nacl.signing import SigningKey, VerifyKey
 
 from wmds.core.codec import MAX_COUNTER, TEXT_MAX, packb
 from wmds.core.errors import ValidationError, WmdsError
@@ -455,8 +455,12 @@ class Credential:
     private_key: Ed25519PrivateKey = field(repr=False)
     certificate: Certificate
     authority_public_key: bytes
+    # The same key in libsodium, which signs the same bytes (Ed25519 is deterministic) in
+    # about 80% of the time here: every write of a member is signed (issue 16).
+    _signer: SigningKey = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "_signer", SigningKey(self.private_key.private_bytes_raw()))
         _check_bytes(self.authority_public_key, PUBLIC_KEY_SIZE, "authority public key")
         if public_key_of(self.private_key) != self.certificate.public_key:
             raise AuthorityError("credential: its private key does not match its certificate")
@@ -492,7 +496,7 @@ class Credential:
     def sign(self, payload: bytes) -> bytes:
         """The member's Ed25519 signature of `payload` (64 bytes). It signs exactly these
         bytes: callers put their own domain prefix in them."""
-        return self.private_key.sign(bytes(payload))
+        return self._signer.sign(bytes(payload)).signature
 
     def to_bytes(self) -> bytes:
         """The credential file's content: JSON ``{"format": "wmds-credential", "version": 1,
