@@ -24,7 +24,6 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from typing import TypeVar
 
 from wm_cot.cot import CotEvent
@@ -116,12 +115,6 @@ async def resolve_origin(
     return given
 
 
-@dataclass
-class _Encoded:
-    stream: bytes
-    datagram: bytes
-
-
 Send = Callable[[bytes], object]  # a link's send: queue these bytes
 
 
@@ -157,9 +150,6 @@ class Gateway:
 
     # -- out ---------------------------------------------------------------------------------
 
-    def encode(self, event: CotEvent) -> _Encoded:
-        return _Encoded(encode_stream(event, self.proto), encode_datagram(event, self.proto))
-
     def welcome(self, send: Send) -> None:
         """What a link that just connected must see at once: every marker as it stands."""
         now = time.time()
@@ -170,12 +160,15 @@ class Gateway:
         """Map the world model now and send what the outbox lets out."""
         self.markers = markers(self.team, self._world_view(), self.origin)
         events = self.outbox.update(self.markers, now)
-        for event in events:
-            encoded = self.encode(event)
-            for stream in self.streams:
-                stream(encoded.stream)
-            for datagram in self.datagrams:
-                datagram(encoded.datagram)
+        for event in events:  # encoded once per kind of link there is
+            if self.streams:
+                data = encode_stream(event, self.proto)
+                for stream in self.streams:
+                    stream(data)
+            if self.datagrams:
+                data = encode_datagram(event, self.proto)
+                for datagram in self.datagrams:
+                    datagram(data)
         self.counters["events_sent"] += len(events)
         self._published = time.monotonic()
         return events
@@ -239,7 +232,7 @@ class Gateway:
     def _heard_on_mesh(self, uid: str) -> None:
         """A TAK client new on the mesh has missed what was sent before it came: the picture
         is sent again on the mesh (a TCP client gets it when it connects, `welcome`)."""
-        if uid in self._mesh_heard or uid.startswith(f"wm.{self.team}."):
+        if uid in self._mesh_heard or self.intake.is_echo(uid):
             return
         self._mesh_heard[uid] = None
         if len(self._mesh_heard) > MESH_HEARD_MAX:

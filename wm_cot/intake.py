@@ -158,7 +158,7 @@ class Intake:
         """What to write for `event`, heard at `now` (wall clock, epoch seconds, as CoT's
         times), after what was held back and is due now."""
         out = self._release(now)
-        if event.uid.startswith(self._echo):
+        if self.is_echo(event.uid):
             self._count("echo")
         elif event.stale <= now:
             self._count("stale")
@@ -182,6 +182,10 @@ class Intake:
         for node_id in [n for n, user in self._users.items() if user.stale <= now]:
             out.append(self._forget_user(node_id))
         return out
+
+    def is_echo(self, uid: str) -> bool:
+        """Whether `uid` is one of this team's own markers (any gateway's of the team)."""
+        return uid.startswith(self._echo)
 
     def holds_user(self, node_id: str) -> bool:
         """Whether `node_id` is a TAK user heard here and not gone."""

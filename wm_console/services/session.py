@@ -1065,8 +1065,10 @@ class ConsoleSession:
                     author=w.node_id, author_name=w.name, dot=str(record.dot),
                     versions=len(versions), author_writer=w, context=entry.context,
                 )  # fmt: skip
-                found.append(view)
-        return sorted(found, key=lambda a: (*_annotation_order(a.annotation_id), a.dot))
+                # Made in the same millisecond, the writer's own counter tells which came first
+                kind, made_ms, _ = _annotation_order(annotation_id)
+                found.append(((kind, made_ms, record.dot, annotation_id), view))
+        return [view for _, view in sorted(found, key=lambda item: item[0])]
 
     @property
     def annotations_skipped(self) -> int:
